@@ -1,0 +1,41 @@
+//! The two ways a model reaches the solver.
+//!
+//! The solver only ever consumes [`DiscreteDynamics`]: the end state of one control interval and its exact
+//! Jacobians. A continuous-time model ([`ContinuousModel`], hand-written or generated) becomes one through
+//! an integrator that also integrates the sensitivity ODE (see `integrator`).
+
+use nalgebra::{SMatrix, SVector};
+
+/// A continuous-time model x' = f(x, u) with its Jacobians A_c = df/dx and B_c = df/du.
+///
+/// `Sync` because rollouts of the shooting intervals run on several threads at once.
+pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
+    /// x' = f(x, u).
+    fn f(&self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX>;
+
+    /// f(x, u) together with A_c and B_c, written into the caller's matrices (no allocation).
+    fn f_jac(
+        &self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a_c: &mut SMatrix<f64, NX, NX>,
+        b_c: &mut SMatrix<f64, NX, NU>,
+    ) -> SVector<f64, NX>;
+}
+
+/// The discrete map of one control interval, F(x_n, u_n), and its sensitivities A_n, B_n: what the solver
+/// consumes.
+pub trait DiscreteDynamics<const NX: usize, const NU: usize>: Sync {
+    /// F(x_n, u_n): the state at the end of control interval n.
+    fn step(&self, n: usize, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX>;
+
+    /// F(x_n, u_n) with A_n = dF/dx and B_n = dF/du written into the caller's matrices.
+    fn step_with_sensitivities(
+        &self,
+        n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+    ) -> SVector<f64, NX>;
+}

@@ -1,0 +1,21 @@
+//! Subcommands, one module each.
+
+use clap::{Parser, Subcommand};
+
+/// Gauss-Newton shooting methods for robot optimal control.
+#[derive(Parser)]
+#[command(name = "gnms", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {}
+
+/// Errors of the command line: the library's typed errors, plus I/O and JSON.
+pub type CliResult = Result<(), Box<dyn std::error::Error>>;
+
+pub fn run(cli: Cli) -> CliResult {
+    match cli.command {}
+}
