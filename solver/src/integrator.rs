@@ -1,0 +1,402 @@
+//! From a continuous-time model to the discrete map the solver consumes.
+//!
+//! [`Integrated`] wraps any [`ContinuousModel`] into a [`DiscreteDynamics`]: one control interval of length
+//! `dt` is integrated with `substeps` steps of an explicit scheme (Euler or classical RK4) under a
+//! zero-order-hold control. The sensitivities A_n = dF/dx, B_n = dF/du come either
+//!
+//! - [`Sensitivity::Exact`]: from the sensitivity ODE dPhi_x/dt = A_c Phi_x, dPhi_u/dt = A_c Phi_u + B_c,
+//!   Phi_x(0) = I, Phi_u(0) = 0, integrated with the *same* scheme and sub-steps as the state, with A_c, B_c
+//!   evaluated at the scheme's own stage points. Differentiating the discrete scheme by hand gives exactly
+//!   these recursions, so A_n, B_n are the exact Jacobians of the discrete map F (not an approximation of the
+//!   continuous flow's Jacobian). This is what the Gauss-Newton model of the paper needs.
+//! - [`Sensitivity::ForwardEulerApprox`]: A_n = I + dt A_c(x_n, u_n), B_n = dt B_c(x_n, u_n), with the full
+//!   `dt` regardless of the sub-steps. This is the default of the authors' Control Toolbox and is needed to
+//!   reproduce the paper's numbers; it is *not* the Jacobian of F, so Gauss-Newton converges more slowly.
+//!
+//! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
+
+use crate::dynamics::{ContinuousModel, DiscreteDynamics};
+use nalgebra::{SMatrix, SVector};
+
+/// The explicit one-step scheme used for each sub-step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Scheme {
+    /// Explicit (forward) Euler, order 1.
+    Euler,
+    /// Classical fourth-order Runge-Kutta.
+    Rk4,
+}
+
+/// How the sensitivities A_n, B_n of one control interval are obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Sensitivity {
+    /// Exact Jacobians of the discrete map (sensitivity ODE integrated with the same scheme).
+    Exact,
+    /// A = I + dt A_c, B = dt B_c at (x_n, u_n): the authors' toolbox default.
+    ForwardEulerApprox,
+}
+
+/// Discretisation settings of one control interval.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct IntegratorSettings {
+    pub scheme: Scheme,
+    /// Sub-steps per control interval (at least 1); each has length `dt / substeps`.
+    pub substeps: usize,
+    /// Length of one control interval in seconds (finite, > 0).
+    pub dt: f64,
+    pub sensitivity: Sensitivity,
+}
+
+impl IntegratorSettings {
+    /// One RK4 step per interval with exact sensitivities: the paper's 1-D example.
+    pub fn rk4(dt: f64) -> Self {
+        Self {
+            scheme: Scheme::Rk4,
+            substeps: 1,
+            dt,
+            sensitivity: Sensitivity::Exact,
+        }
+    }
+}
+
+/// Bad integrator settings.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IntegratorError {
+    #[error("integrator time step dt = {0} must be finite and positive")]
+    InvalidDt(f64),
+    #[error("integrator needs at least one sub-step per control interval")]
+    ZeroSubsteps,
+}
+
+/// A continuous-time model integrated over control intervals of length `dt` (zero-order-hold control).
+#[derive(Debug, Clone)]
+pub struct Integrated<M> {
+    model: M,
+    settings: IntegratorSettings,
+}
+
+impl<M> Integrated<M> {
+    /// Wraps `model`; rejects a non-positive or non-finite `dt` and zero sub-steps.
+    pub fn new(model: M, settings: IntegratorSettings) -> Result<Self, IntegratorError> {
+        if !(settings.dt.is_finite() && settings.dt > 0.0) {
+            return Err(IntegratorError::InvalidDt(settings.dt));
+        }
+        if settings.substeps == 0 {
+            return Err(IntegratorError::ZeroSubsteps);
+        }
+        Ok(Self { model, settings })
+    }
+
+    pub fn model(&self) -> &M {
+        &self.model
+    }
+
+    pub fn settings(&self) -> &IntegratorSettings {
+        &self.settings
+    }
+
+    fn h(&self) -> f64 {
+        self.settings.dt / self.settings.substeps as f64
+    }
+}
+
+/// One sub-step of the state only.
+#[inline]
+fn substep<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
+    m: &M,
+    scheme: Scheme,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    h: f64,
+) -> SVector<f64, NX> {
+    match scheme {
+        Scheme::Euler => x + m.f(x, u) * h,
+        Scheme::Rk4 => {
+            let k1 = m.f(x, u);
+            let k2 = m.f(&(x + k1 * (0.5 * h)), u);
+            let k3 = m.f(&(x + k2 * (0.5 * h)), u);
+            let k4 = m.f(&(x + k3 * h), u);
+            x + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0)
+        }
+    }
+}
+
+/// One sub-step of the state and of the sensitivities (Phi_x, Phi_u) with respect to the interval's
+/// initial state and control. Each stage derivative of the scheme is differentiated by the chain rule:
+/// for k_i = f(y_i, u) with y_i = x + c_i h k_{i-1}, dk_i = A_c(y_i) dy_i + B_c(y_i) du.
+#[inline]
+fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
+    m: &M,
+    scheme: Scheme,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    h: f64,
+    phi_x: &mut SMatrix<f64, NX, NX>,
+    phi_u: &mut SMatrix<f64, NX, NU>,
+) -> SVector<f64, NX> {
+    let mut a = SMatrix::<f64, NX, NX>::zeros();
+    let mut b = SMatrix::<f64, NX, NU>::zeros();
+    match scheme {
+        Scheme::Euler => {
+            let k = m.f_jac(x, u, &mut a, &mut b);
+            let dkx = a * *phi_x;
+            let dku = a * *phi_u + b;
+            *phi_x += dkx * h;
+            *phi_u += dku * h;
+            x + k * h
+        }
+        Scheme::Rk4 => {
+            let k1 = m.f_jac(x, u, &mut a, &mut b);
+            let k1x = a * *phi_x;
+            let k1u = a * *phi_u + b;
+
+            let y2 = x + k1 * (0.5 * h);
+            let k2 = m.f_jac(&y2, u, &mut a, &mut b);
+            let k2x = a * (*phi_x + k1x * (0.5 * h));
+            let k2u = a * (*phi_u + k1u * (0.5 * h)) + b;
+
+            let y3 = x + k2 * (0.5 * h);
+            let k3 = m.f_jac(&y3, u, &mut a, &mut b);
+            let k3x = a * (*phi_x + k2x * (0.5 * h));
+            let k3u = a * (*phi_u + k2u * (0.5 * h)) + b;
+
+            let y4 = x + k3 * h;
+            let k4 = m.f_jac(&y4, u, &mut a, &mut b);
+            let k4x = a * (*phi_x + k3x * h);
+            let k4u = a * (*phi_u + k3u * h) + b;
+
+            let w = h / 6.0;
+            *phi_x += (k1x + (k2x + k3x) * 2.0 + k4x) * w;
+            *phi_u += (k1u + (k2u + k3u) * 2.0 + k4u) * w;
+            x + (k1 + (k2 + k3) * 2.0 + k4) * w
+        }
+    }
+}
+
+impl<M, const NX: usize, const NU: usize> DiscreteDynamics<NX, NU> for Integrated<M>
+where
+    M: ContinuousModel<NX, NU>,
+{
+    fn step(&self, _n: usize, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
+        let h = self.h();
+        let mut y = *x;
+        for _ in 0..self.settings.substeps {
+            y = substep(&self.model, self.settings.scheme, &y, u, h);
+        }
+        y
+    }
+
+    fn step_with_sensitivities(
+        &self,
+        n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+    ) -> SVector<f64, NX> {
+        match self.settings.sensitivity {
+            Sensitivity::Exact => {
+                let h = self.h();
+                a.fill_with_identity();
+                b.fill(0.0);
+                let mut y = *x;
+                for _ in 0..self.settings.substeps {
+                    y = substep_sens(&self.model, self.settings.scheme, &y, u, h, a, b);
+                }
+                y
+            }
+            Sensitivity::ForwardEulerApprox => {
+                let dt = self.settings.dt;
+                self.model.f_jac(x, u, a, b);
+                *a *= dt;
+                for i in 0..NX {
+                    a[(i, i)] += 1.0;
+                }
+                *b *= dt;
+                self.step(n, x, u)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A damped pendulum with a nonlinear input channel: x = (angle, rate), u = (torque, gain).
+    #[derive(Debug)]
+    struct Pendulum;
+
+    impl ContinuousModel<2, 2> for Pendulum {
+        fn f(&self, x: &SVector<f64, 2>, u: &SVector<f64, 2>) -> SVector<f64, 2> {
+            SVector::<f64, 2>::new(
+                x[1],
+                -9.81 * x[0].sin() - 0.3 * x[1] + u[0] * (1.0 + u[1] * x[0]),
+            )
+        }
+
+        fn f_jac(
+            &self,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 2>,
+            a_c: &mut SMatrix<f64, 2, 2>,
+            b_c: &mut SMatrix<f64, 2, 2>,
+        ) -> SVector<f64, 2> {
+            *a_c = SMatrix::<f64, 2, 2>::new(0.0, 1.0, -9.81 * x[0].cos() + u[0] * u[1], -0.3);
+            *b_c = SMatrix::<f64, 2, 2>::new(0.0, 0.0, 1.0 + u[1] * x[0], u[0] * x[0]);
+            self.f(x, u)
+        }
+    }
+
+    fn central_differences<D: DiscreteDynamics<2, 2>>(
+        d: &D,
+        x: &SVector<f64, 2>,
+        u: &SVector<f64, 2>,
+    ) -> (SMatrix<f64, 2, 2>, SMatrix<f64, 2, 2>) {
+        let eps = 1e-6;
+        let mut a = SMatrix::<f64, 2, 2>::zeros();
+        let mut b = SMatrix::<f64, 2, 2>::zeros();
+        for j in 0..2 {
+            let mut e = SVector::<f64, 2>::zeros();
+            e[j] = eps;
+            a.set_column(
+                j,
+                &((d.step(0, &(x + e), u) - d.step(0, &(x - e), u)) / (2.0 * eps)),
+            );
+            b.set_column(
+                j,
+                &((d.step(0, x, &(u + e)) - d.step(0, x, &(u - e))) / (2.0 * eps)),
+            );
+        }
+        (a, b)
+    }
+
+    #[test]
+    fn exact_sensitivities_match_central_differences_of_step() {
+        let x = SVector::<f64, 2>::new(0.7, -1.3);
+        let u = SVector::<f64, 2>::new(0.4, 2.0);
+        for scheme in [Scheme::Euler, Scheme::Rk4] {
+            for substeps in [1, 3] {
+                let d = Integrated::new(
+                    Pendulum,
+                    IntegratorSettings {
+                        scheme,
+                        substeps,
+                        dt: 0.05,
+                        sensitivity: Sensitivity::Exact,
+                    },
+                )
+                .unwrap();
+                let mut a = SMatrix::zeros();
+                let mut b = SMatrix::zeros();
+                let xn = d.step_with_sensitivities(0, &x, &u, &mut a, &mut b);
+                assert_eq!(
+                    xn,
+                    d.step(0, &x, &u),
+                    "{scheme:?}/{substeps}: same end state"
+                );
+                let (a_fd, b_fd) = central_differences(&d, &x, &u);
+                assert!(
+                    (a - a_fd).amax() < 1e-8,
+                    "{scheme:?}/{substeps}: A {a} vs {a_fd}"
+                );
+                assert!(
+                    (b - b_fd).amax() < 1e-8,
+                    "{scheme:?}/{substeps}: B {b} vs {b_fd}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn forward_euler_approximation_is_identity_plus_dt_times_continuous_jacobian() {
+        let x = SVector::<f64, 2>::new(0.7, -1.3);
+        let u = SVector::<f64, 2>::new(0.4, 2.0);
+        let dt = 0.05;
+        let d = Integrated::new(
+            Pendulum,
+            IntegratorSettings {
+                scheme: Scheme::Rk4,
+                substeps: 4,
+                dt,
+                sensitivity: Sensitivity::ForwardEulerApprox,
+            },
+        )
+        .unwrap();
+        let mut a = SMatrix::zeros();
+        let mut b = SMatrix::zeros();
+        d.step_with_sensitivities(0, &x, &u, &mut a, &mut b);
+        // Hand-evaluated A_c, B_c of the pendulum at (x, u).
+        let a_c = SMatrix::<f64, 2, 2>::new(0.0, 1.0, -9.81 * 0.7f64.cos() + 0.8, -0.3);
+        let b_c = SMatrix::<f64, 2, 2>::new(0.0, 0.0, 1.0 + 2.0 * 0.7, 0.4 * 0.7);
+        assert!((a - (SMatrix::identity() + a_c * dt)).amax() < 1e-15);
+        assert!((b - b_c * dt).amax() < 1e-15);
+    }
+
+    /// x' = lambda x + u: the exact flow over dt is exp(lambda dt) x + (exp(lambda dt) - 1)/lambda u.
+    struct Linear1(f64);
+
+    impl ContinuousModel<1, 1> for Linear1 {
+        fn f(&self, x: &SVector<f64, 1>, u: &SVector<f64, 1>) -> SVector<f64, 1> {
+            x * self.0 + u
+        }
+        fn f_jac(
+            &self,
+            x: &SVector<f64, 1>,
+            u: &SVector<f64, 1>,
+            a_c: &mut SMatrix<f64, 1, 1>,
+            b_c: &mut SMatrix<f64, 1, 1>,
+        ) -> SVector<f64, 1> {
+            a_c[0] = self.0;
+            b_c[0] = 1.0;
+            self.f(x, u)
+        }
+    }
+
+    #[test]
+    fn rk4_is_fourth_order_and_euler_first_order_on_a_linear_flow() {
+        let lambda = -2.0;
+        let dt = 0.5;
+        let exact = (lambda * dt as f64).exp();
+        let err = |scheme, substeps| {
+            let d = Integrated::new(
+                Linear1(lambda),
+                IntegratorSettings {
+                    scheme,
+                    substeps,
+                    dt,
+                    sensitivity: Sensitivity::Exact,
+                },
+            )
+            .unwrap();
+            (d.step(0, &SVector::from([1.0]), &SVector::from([0.0]))[0] - exact).abs()
+        };
+        // Halving h divides the error by about 2^order.
+        let rk4_ratio = err(Scheme::Rk4, 10) / err(Scheme::Rk4, 20);
+        let euler_ratio = err(Scheme::Euler, 40) / err(Scheme::Euler, 80);
+        assert!((rk4_ratio - 16.0).abs() < 1.0, "rk4 ratio {rk4_ratio}");
+        assert!((euler_ratio - 2.0).abs() < 0.1, "euler ratio {euler_ratio}");
+    }
+
+    #[test]
+    fn bad_settings_are_errors() {
+        let s = IntegratorSettings::rk4(0.0);
+        assert_eq!(
+            Integrated::new(Pendulum, s).unwrap_err(),
+            IntegratorError::InvalidDt(0.0)
+        );
+        let s = IntegratorSettings::rk4(f64::NAN);
+        assert!(matches!(
+            Integrated::new(Pendulum, s),
+            Err(IntegratorError::InvalidDt(_))
+        ));
+        let s = IntegratorSettings {
+            substeps: 0,
+            ..IntegratorSettings::rk4(0.1)
+        };
+        assert_eq!(
+            Integrated::new(Pendulum, s).unwrap_err(),
+            IntegratorError::ZeroSubsteps
+        );
+    }
+}
