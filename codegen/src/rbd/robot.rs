@@ -1,0 +1,384 @@
+//! A robot = URDF model + contact model + actuation, as a [`GenericModel`] in the Control Toolbox's
+//! state layout (see the module doc of [`super`]).
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+use super::algorithms::{aba_from_kinematics, kinematics, Data};
+use super::contact::{ContactModel, ContactParams};
+use super::model::{Model, Root};
+use super::spatial::{c, mv3, zero, Force, Transform, M3};
+use super::RbdError;
+use crate::{GenericModel, Scalar};
+
+fn default_root() -> Root {
+    Root::Fixed
+}
+
+/// `[robot]` section of a model file.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    /// URDF path, relative to the model file.
+    pub urdf: String,
+    /// Identifier for emitted code (default: the model file's stem).
+    #[serde(default)]
+    pub name: Option<String>,
+    #[serde(default = "default_root")]
+    pub root: Root,
+    #[serde(default)]
+    pub gravity: Option<[f64; 3]>,
+    /// Joint order in the state (a permutation of all moving joints); default Pinocchio's.
+    #[serde(default)]
+    pub state_joint_order: Option<Vec<String>>,
+}
+
+/// `[actuation]` section.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuationSection {
+    /// Joints driven by `u`, in `u`'s order; default all, in state order.
+    #[serde(default)]
+    pub joints: Option<Vec<String>>,
+}
+
+/// A model file (TOML), schema in the module doc and `example_model.toml`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    pub robot: RobotSection,
+    #[serde(default)]
+    pub actuation: ActuationSection,
+    #[serde(default)]
+    pub contact: Option<ContactParams>,
+}
+
+impl RobotConfig {
+    pub fn from_toml_str(text: &str) -> Result<Self, RbdError> {
+        toml::from_str(text).map_err(|e| RbdError::Config(e.to_string()))
+    }
+}
+
+/// URDF dynamics with a soft ground contact and a choice of actuated joints; `x' = f(x, u)` in
+/// ct's layout.
+#[derive(Clone, Debug)]
+pub struct Robot {
+    name: String,
+    pub model: Model,
+    pub contact: Option<ContactModel>,
+    /// For each joint slot of the state, the joint index in the model's (Pinocchio) order.
+    pub state_joints: Vec<usize>,
+    /// For each control, the joint index in the model's order.
+    pub actuated: Vec<usize>,
+}
+
+/// Scratch space of [`Robot::eval_with`]: allocate once per scalar type, reuse for every call.
+#[derive(Clone, Debug)]
+pub struct RobotWorkspace<T> {
+    pub data: Data<T>,
+    fext: Vec<Force<T>>,
+    qj: Vec<T>,
+    v: Vec<T>,
+    tau: Vec<T>,
+}
+
+fn identifier(s: &str) -> String {
+    let mut out: String = s
+        .chars()
+        .map(|ch| if ch.is_ascii_alphanumeric() { ch } else { '_' })
+        .collect();
+    if out.is_empty() || out.starts_with(|ch: char| ch.is_ascii_digit()) {
+        out.insert(0, 'm');
+    }
+    out
+}
+
+fn joint_list(model: &Model, names: &[String], what: &str) -> Result<Vec<usize>, RbdError> {
+    let mut seen = vec![false; model.n_joints()];
+    let mut out = Vec::with_capacity(names.len());
+    for n in names {
+        let k = model.joint_index(n)?;
+        if seen[k] {
+            return Err(RbdError::Config(format!(
+                "{what}: joint '{n}' listed twice"
+            )));
+        }
+        seen[k] = true;
+        out.push(k);
+    }
+    Ok(out)
+}
+
+impl Robot {
+    /// Reads a model file; the URDF path in it is relative to the file.
+    pub fn from_toml_file(path: impl AsRef<Path>) -> Result<Self, RbdError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| RbdError::ModelFile {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })?;
+        let mut cfg = RobotConfig::from_toml_str(&text).map_err(|e| RbdError::ModelFile {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })?;
+        if cfg.robot.name.is_none() {
+            cfg.robot.name = path.file_stem().map(|s| s.to_string_lossy().into_owned());
+        }
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let model = Model::from_urdf_file(dir.join(&cfg.robot.urdf), cfg.robot.root)?;
+        Self::from_config(model, &cfg)
+    }
+
+    /// Builds from a parsed model and the sections of a model file (its `urdf` and `root` are not
+    /// re-read: `model` is used as given).
+    pub fn from_config(model: Model, cfg: &RobotConfig) -> Result<Self, RbdError> {
+        let model = match cfg.robot.gravity {
+            Some(g) if g.iter().all(|x| x.is_finite()) => model.with_gravity(g),
+            Some(_) => return Err(RbdError::Config("[robot] gravity must be finite".into())),
+            None => model,
+        };
+        let name = identifier(cfg.robot.name.as_deref().unwrap_or(&model.name));
+        Self::new(
+            name,
+            model,
+            cfg.contact.clone(),
+            cfg.robot.state_joint_order.as_deref(),
+            cfg.actuation.joints.as_deref(),
+        )
+    }
+
+    /// `state_joint_order`: all moving joints, in the state's order (default the model's);
+    /// `actuated`: joints driven by `u` (default all, in state order).
+    pub fn new(
+        name: String,
+        model: Model,
+        contact: Option<ContactParams>,
+        state_joint_order: Option<&[String]>,
+        actuated: Option<&[String]>,
+    ) -> Result<Self, RbdError> {
+        let state_joints = match state_joint_order {
+            Some(names) => {
+                let list = joint_list(&model, names, "[robot] state_joint_order")?;
+                if list.len() != model.n_joints() {
+                    return Err(RbdError::Config(format!(
+                        "[robot] state_joint_order lists {} joints, the URDF has {} moving joints ({})",
+                        list.len(),
+                        model.n_joints(),
+                        model.joint_names().join(", ")
+                    )));
+                }
+                list
+            }
+            None => (0..model.n_joints()).collect(),
+        };
+        let actuated = match actuated {
+            Some(names) => joint_list(&model, names, "[actuation] joints")?,
+            None => state_joints.clone(),
+        };
+        let contact = contact.map(|p| ContactModel::new(&model, p)).transpose()?;
+        Ok(Robot {
+            name: identifier(&name),
+            model,
+            contact,
+            state_joints,
+            actuated,
+        })
+    }
+
+    pub fn workspace<T: Scalar>(&self) -> RobotWorkspace<T> {
+        let m = &self.model;
+        RobotWorkspace {
+            data: Data::new(m),
+            fext: vec![Force::zero(); m.bodies.len()],
+            qj: vec![zero(); m.n_joints()],
+            v: vec![zero(); m.nv()],
+            tau: vec![zero(); m.nv()],
+        }
+    }
+
+    fn base_states(&self) -> usize {
+        if self.model.is_floating() {
+            6
+        } else {
+            0
+        }
+    }
+
+    /// Names of the state's joints, in state order.
+    pub fn state_joint_names(&self) -> Vec<&str> {
+        let names = self.model.joint_names();
+        self.state_joints.iter().map(|&k| names[k]).collect()
+    }
+
+    /// `f(x, u)` without allocating, on a workspace from [`Robot::workspace`].
+    pub fn eval_with<T: Scalar>(
+        &self,
+        ws: &mut RobotWorkspace<T>,
+        x: &[T],
+        u: &[T],
+        xdot: &mut [T],
+    ) -> Result<(), RbdError> {
+        let (nx, nu) = (self.nx(), self.nu());
+        for (what, expected, got) in [
+            ("x", nx, x.len()),
+            ("u", nu, u.len()),
+            ("xdot", nx, xdot.len()),
+        ] {
+            if expected != got {
+                return Err(RbdError::Dimension {
+                    what,
+                    expected,
+                    got,
+                });
+            }
+        }
+        let m = &self.model;
+        let n = m.n_joints();
+        let nb = self.base_states();
+        let floating = m.is_floating();
+        // Positions [theta, p, q_j] then velocities [omega, v, q_j'].
+        let (pos, vel) = x.split_at(nb + n);
+        let root = if floating {
+            Transform {
+                rot: rotation_from_euler_xyz(pos[0], pos[1], pos[2]),
+                pos: [pos[3], pos[4], pos[5]],
+            }
+        } else {
+            Transform::identity()
+        };
+        let vb = if floating { 6 } else { 0 };
+        for (s, &k) in self.state_joints.iter().enumerate() {
+            ws.qj[k] = pos[nb + s];
+            ws.v[vb + k] = vel[nb + s];
+        }
+        if floating {
+            // Pinocchio's base velocity: linear first.
+            ws.v[..3].copy_from_slice(&vel[3..6]);
+            ws.v[3..6].copy_from_slice(&vel[0..3]);
+        }
+        kinematics(m, &mut ws.data, &root, &ws.qj, Some(&ws.v))?;
+        for t in ws.tau.iter_mut() {
+            *t = zero();
+        }
+        for (i, &k) in self.actuated.iter().enumerate() {
+            ws.tau[vb + k] = u[i];
+        }
+        let fext = match &self.contact {
+            Some(cm) => {
+                cm.body_forces(m, &ws.data, &mut ws.fext)?;
+                Some(&ws.fext[..])
+            }
+            None => None,
+        };
+        aba_from_kinematics(m, &mut ws.data, &ws.v, &ws.tau, fext)?;
+        let ddq = &ws.data.ddq;
+        let (dpos, dvel) = xdot.split_at_mut(nb + n);
+        if floating {
+            let omega = [vel[0], vel[1], vel[2]];
+            let rates = euler_xyz_rates(pos[0], pos[1], pos[2], &omega);
+            dpos[..3].copy_from_slice(&rates);
+            let pdot = mv3(&root.rot, &[vel[3], vel[4], vel[5]]);
+            dpos[3..6].copy_from_slice(&pdot);
+            dvel[0..3].copy_from_slice(&ddq[3..6]);
+            dvel[3..6].copy_from_slice(&ddq[0..3]);
+        }
+        for (s, &k) in self.state_joints.iter().enumerate() {
+            dpos[nb + s] = vel[nb + s];
+            dvel[nb + s] = ddq[vb + k];
+        }
+        Ok(())
+    }
+
+    /// Pinocchio's `(q, v)` for a state `x` (quaternion from the Euler angles, base velocity
+    /// linear first, joints in the model's order).
+    pub fn state_to_pinocchio(&self, x: &[f64]) -> Result<(Vec<f64>, Vec<f64>), RbdError> {
+        if x.len() != self.nx() {
+            return Err(RbdError::Dimension {
+                what: "x",
+                expected: self.nx(),
+                got: x.len(),
+            });
+        }
+        let m = &self.model;
+        let n = m.n_joints();
+        let nb = self.base_states();
+        let mut q = vec![0.0; m.nq()];
+        let mut v = vec![0.0; m.nv()];
+        let (qb, vb) = if m.is_floating() { (7, 6) } else { (0, 0) };
+        if m.is_floating() {
+            q[..3].copy_from_slice(&x[3..6]);
+            q[3..7].copy_from_slice(&quaternion_from_euler_xyz(x[0], x[1], x[2]));
+            v[..3].copy_from_slice(&x[nb + n + 3..nb + n + 6]);
+            v[3..6].copy_from_slice(&x[nb + n..nb + n + 3]);
+        }
+        for (s, &k) in self.state_joints.iter().enumerate() {
+            q[qb + k] = x[nb + s];
+            v[vb + k] = x[2 * nb + n + s];
+        }
+        Ok((q, v))
+    }
+}
+
+impl GenericModel for Robot {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn nx(&self) -> usize {
+        2 * (self.base_states() + self.model.n_joints())
+    }
+    fn nu(&self) -> usize {
+        self.actuated.len()
+    }
+    /// Allocates a workspace per call (the trait is generic over the scalar, so none can be kept);
+    /// hot `f64` loops use [`Robot::eval_with`]. A dimension mismatch (a caller bug) is logged and
+    /// leaves `xdot` as NaN.
+    fn eval<T: Scalar>(&self, x: &[T], u: &[T], xdot: &mut [T]) {
+        let mut ws = self.workspace::<T>();
+        if let Err(e) = self.eval_with(&mut ws, x, u, xdot) {
+            log::error!("{}: {e}", self.name);
+            for v in xdot.iter_mut() {
+                *v = c(f64::NAN);
+            }
+        }
+    }
+}
+
+/// `R = Rx(a) Ry(b) Rz(c)`, kindr's `EulerAnglesXyz` (ct's base orientation).
+pub fn rotation_from_euler_xyz<T: Scalar>(a: T, b: T, cz: T) -> M3<T> {
+    let (sa, ca) = a.sin_cos();
+    let (sb, cb) = b.sin_cos();
+    let (sc, cc) = cz.sin_cos();
+    [
+        [cb * cc, -(cb * sc), sb],
+        [sa * sb * cc + ca * sc, ca * cc - sa * sb * sc, -(sa * cb)],
+        [sa * sc - ca * sb * cc, ca * sb * sc + sa * cc, ca * cb],
+    ]
+}
+
+/// Euler-angle rates from the body angular velocity for `R = Rx(a) Ry(b) Rz(c)`
+/// (`omega_B = [cb cc, sc, 0; -cb sc, cc, 0; sb, 0, 1] [a', b', c']`, inverted); singular at
+/// `cos b = 0`.
+pub fn euler_xyz_rates<T: Scalar>(_a: T, b: T, cz: T, omega: &[T; 3]) -> [T; 3] {
+    let (sb, cb) = b.sin_cos();
+    let (sc, cc) = cz.sin_cos();
+    let ad = (cc * omega[0] - sc * omega[1]) / cb;
+    let bd = sc * omega[0] + cc * omega[1];
+    let cd = omega[2] - sb * ad;
+    [ad, bd, cd]
+}
+
+/// Pinocchio's quaternion `(x, y, z, w)` of `Rx(a) Ry(b) Rz(c)`: `qx(a) ⊗ qy(b) ⊗ qz(c)`.
+pub fn quaternion_from_euler_xyz(a: f64, b: f64, cz: f64) -> [f64; 4] {
+    let (sa, ca) = (a / 2.0).sin_cos();
+    let (sb, cb) = (b / 2.0).sin_cos();
+    let (sc, cc) = (cz / 2.0).sin_cos();
+    // qx qy = (w, x, y, z) = (ca cb, sa cb, ca sb, sa sb)
+    let (w1, x1, y1, z1) = (ca * cb, sa * cb, ca * sb, sa * sb);
+    // (w1, v1) ⊗ (cc, (0, 0, sc))
+    let w = w1 * cc - z1 * sc;
+    let x = x1 * cc + y1 * sc;
+    let y = y1 * cc - x1 * sc;
+    let z = z1 * cc + w1 * sc;
+    [x, y, z, w]
+}
