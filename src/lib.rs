@@ -3,6 +3,8 @@
 //! The facade over the solver family ([`solver`]), the code generator ([`codegen`]) and the emitted
 //! models ([`generated`]).
 
+pub mod handwritten;
+
 pub use gnms_codegen as codegen;
 pub use gnms_generated as generated;
 pub use gnms_solver as solver;

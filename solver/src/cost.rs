@@ -1,0 +1,308 @@
+//! Cost interface with a Gauss-Newton quadratic model per stage (eq. 6 of the paper), and a quadratic
+//! tracking cost with time-varying references and weights.
+
+use crate::error::SolverError;
+use nalgebra::{SMatrix, SVector};
+
+/// Quadratic model of the stage cost around (x_n, u_n): in the increments (dx, du) it reads
+/// q + q_x' dx + q_u' du + 1/2 dx' Q dx + 1/2 du' R du + du' P dx.
+///
+/// For a Gauss-Newton method Q, R, P are the Gauss-Newton Hessian (residual Jacobians squared), not the
+/// exact Hessian: Q >= 0, R > 0 by construction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageQuadratic<const NX: usize, const NU: usize> {
+    pub q: f64,
+    pub q_x: SVector<f64, NX>,
+    pub q_u: SVector<f64, NU>,
+    pub hess_xx: SMatrix<f64, NX, NX>,
+    pub hess_uu: SMatrix<f64, NU, NU>,
+    pub hess_ux: SMatrix<f64, NU, NX>,
+}
+
+impl<const NX: usize, const NU: usize> Default for StageQuadratic<NX, NU> {
+    fn default() -> Self {
+        Self {
+            q: 0.0,
+            q_x: SVector::zeros(),
+            q_u: SVector::zeros(),
+            hess_xx: SMatrix::zeros(),
+            hess_uu: SMatrix::zeros(),
+            hess_ux: SMatrix::zeros(),
+        }
+    }
+}
+
+/// Quadratic model of the terminal cost around x_N: q + q_x' dx + 1/2 dx' Q dx.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TerminalQuadratic<const NX: usize> {
+    pub q: f64,
+    pub q_x: SVector<f64, NX>,
+    pub hess_xx: SMatrix<f64, NX, NX>,
+}
+
+impl<const NX: usize> Default for TerminalQuadratic<NX> {
+    fn default() -> Self {
+        Self {
+            q: 0.0,
+            q_x: SVector::zeros(),
+            hess_xx: SMatrix::zeros(),
+        }
+    }
+}
+
+/// J = Phi(x_N) + sum_{n<N} L_n(x_n, u_n): values and Gauss-Newton quadratic models.
+///
+/// `Sync` because stages are quadratised in parallel. The models are written into caller storage so that
+/// the solver's per-iteration loop does not allocate.
+pub trait Cost<const NX: usize, const NU: usize>: Sync {
+    /// L_n(x, u).
+    fn stage(&self, n: usize, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64;
+    /// The Gauss-Newton model of L_n around (x, u).
+    fn stage_quadratic(
+        &self,
+        n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        out: &mut StageQuadratic<NX, NU>,
+    );
+    /// Phi(x_N).
+    fn terminal(&self, x: &SVector<f64, NX>) -> f64;
+    /// The Gauss-Newton model of Phi around x.
+    fn terminal_quadratic(&self, x: &SVector<f64, NX>, out: &mut TerminalQuadratic<NX>);
+    /// The number of stages this cost is defined for, if it is tied to one (the solver checks it).
+    fn stages(&self) -> Option<usize> {
+        None
+    }
+}
+
+/// L_n = 1/2 (x - xr_n)' Q_n (x - xr_n) + 1/2 (u - ur_n)' R_n (u - ur_n),
+/// Phi = 1/2 (x - xr_N)' Q_N (x - xr_N).
+///
+/// References and weights vary with the stage. The weights are used as given: a continuous-time running
+/// cost integrated with step dt needs its Q_n, R_n multiplied by dt (see [`Self::time_invariant`]). Its
+/// Gauss-Newton model is exact.
+#[derive(Debug, Clone)]
+pub struct QuadraticTrackingCost<const NX: usize, const NU: usize> {
+    x_ref: Vec<SVector<f64, NX>>,
+    u_ref: Vec<SVector<f64, NU>>,
+    q: Vec<SMatrix<f64, NX, NX>>,
+    r: Vec<SMatrix<f64, NU, NU>>,
+    q_final: SMatrix<f64, NX, NX>,
+}
+
+impl<const NX: usize, const NU: usize> QuadraticTrackingCost<NX, NU> {
+    /// `x_ref` has N + 1 entries (the last one is the terminal target), `u_ref`, `q`, `r` have N.
+    /// Every R_n must be symmetric positive definite, Q_n and Q_N symmetric positive semidefinite (checked
+    /// as symmetric and with a Cholesky factorisation of R_n).
+    pub fn new(
+        x_ref: Vec<SVector<f64, NX>>,
+        u_ref: Vec<SVector<f64, NU>>,
+        q: Vec<SMatrix<f64, NX, NX>>,
+        r: Vec<SMatrix<f64, NU, NU>>,
+        q_final: SMatrix<f64, NX, NX>,
+    ) -> Result<Self, SolverError> {
+        let n = u_ref.len();
+        if n == 0 {
+            return Err(SolverError::EmptyHorizon);
+        }
+        for (what, found, expected) in [
+            ("x_ref", x_ref.len(), n + 1),
+            ("q", q.len(), n),
+            ("r", r.len(), n),
+        ] {
+            if found != expected {
+                return Err(SolverError::WrongLength {
+                    what,
+                    expected,
+                    found,
+                });
+            }
+        }
+        for (k, rk) in r.iter().enumerate() {
+            if !rk.iter().all(|v| v.is_finite()) || rk.cholesky().is_none() {
+                return Err(SolverError::RNotPositiveDefinite {
+                    iteration: 0,
+                    stage: k,
+                });
+            }
+        }
+        let finite_vec = |what, v: &[SVector<f64, NX>]| {
+            v.iter()
+                .position(|x| !x.iter().all(|e| e.is_finite()))
+                .map_or(Ok(()), |stage| {
+                    Err(SolverError::NonFiniteGuess { what, stage })
+                })
+        };
+        finite_vec("x_ref", &x_ref)?;
+        if let Some(stage) = u_ref.iter().position(|u| !u.iter().all(|e| e.is_finite())) {
+            return Err(SolverError::NonFiniteGuess {
+                what: "u_ref",
+                stage,
+            });
+        }
+        if let Some(stage) = q.iter().position(|m| !m.iter().all(|e| e.is_finite())) {
+            return Err(SolverError::NonFiniteGuess { what: "q", stage });
+        }
+        if !q_final.iter().all(|e| e.is_finite()) {
+            return Err(SolverError::NonFiniteGuess {
+                what: "q_final",
+                stage: n,
+            });
+        }
+        Ok(Self {
+            x_ref,
+            u_ref,
+            q,
+            r,
+            q_final,
+        })
+    }
+
+    /// Constant references and weights over `stages` stages with running weights scaled by `dt`:
+    /// L_n = dt/2 (|x - x_ref|_Q^2 + |u - u_ref|_R^2), Phi = 1/2 |x - x_final|_{Q_N}^2.
+    #[allow(clippy::too_many_arguments)]
+    pub fn time_invariant(
+        stages: usize,
+        dt: f64,
+        x_ref: SVector<f64, NX>,
+        u_ref: SVector<f64, NU>,
+        q: SMatrix<f64, NX, NX>,
+        r: SMatrix<f64, NU, NU>,
+        x_final: SVector<f64, NX>,
+        q_final: SMatrix<f64, NX, NX>,
+    ) -> Result<Self, SolverError> {
+        let mut xr = vec![x_ref; stages + 1];
+        if let Some(last) = xr.last_mut() {
+            *last = x_final;
+        }
+        Self::new(
+            xr,
+            vec![u_ref; stages],
+            vec![q * dt; stages],
+            vec![r * dt; stages],
+            q_final,
+        )
+    }
+}
+
+impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX, NU> {
+    fn stage(&self, n: usize, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
+        let ex = x - self.x_ref[n];
+        let eu = u - self.u_ref[n];
+        0.5 * ((self.q[n] * ex).dot(&ex) + (self.r[n] * eu).dot(&eu))
+    }
+
+    fn stage_quadratic(
+        &self,
+        n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        out: &mut StageQuadratic<NX, NU>,
+    ) {
+        let ex = x - self.x_ref[n];
+        let eu = u - self.u_ref[n];
+        out.q_x = self.q[n] * ex;
+        out.q_u = self.r[n] * eu;
+        out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
+        out.hess_xx = self.q[n];
+        out.hess_uu = self.r[n];
+        out.hess_ux.fill(0.0);
+    }
+
+    fn terminal(&self, x: &SVector<f64, NX>) -> f64 {
+        let e = x - self.x_ref[self.u_ref.len()];
+        0.5 * (self.q_final * e).dot(&e)
+    }
+
+    fn terminal_quadratic(&self, x: &SVector<f64, NX>, out: &mut TerminalQuadratic<NX>) {
+        let e = x - self.x_ref[self.u_ref.len()];
+        out.q_x = self.q_final * e;
+        out.q = 0.5 * out.q_x.dot(&e);
+        out.hess_xx = self.q_final;
+    }
+
+    fn stages(&self) -> Option<usize> {
+        Some(self.u_ref.len())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tracking_cost_values_and_models_agree() {
+        let q = SMatrix::<f64, 2, 2>::new(2.0, 0.5, 0.5, 1.0);
+        let r = SMatrix::<f64, 1, 1>::new(0.3);
+        let c = QuadraticTrackingCost::time_invariant(
+            4,
+            0.1,
+            SVector::from([1.0, -1.0]),
+            SVector::from([0.5]),
+            q,
+            r,
+            SVector::from([0.0, 2.0]),
+            q * 10.0,
+        )
+        .unwrap();
+        let x = SVector::from([0.2, 0.4]);
+        let u = SVector::from([-1.0]);
+        // By hand: ex = (-0.8, 1.4), eu = -1.5.
+        let ex = SVector::from([-0.8, 1.4]);
+        let by_hand = 0.05 * ((q * ex).dot(&ex) + 0.3 * 2.25);
+        assert!((c.stage(2, &x, &u) - by_hand).abs() < 1e-15);
+        let mut m = StageQuadratic::default();
+        c.stage_quadratic(2, &x, &u, &mut m);
+        assert!((m.q - by_hand).abs() < 1e-15);
+        // The model is exact: evaluate it at an increment and compare with the cost.
+        let dx = SVector::from([0.3, -0.7]);
+        let du = SVector::from([0.9]);
+        let model = m.q
+            + m.q_x.dot(&dx)
+            + m.q_u.dot(&du)
+            + 0.5 * (m.hess_xx * dx).dot(&dx)
+            + 0.5 * (m.hess_uu * du).dot(&du)
+            + (m.hess_ux * dx).dot(&du);
+        assert!((model - c.stage(2, &(x + dx), &(u + du))).abs() < 1e-14);
+        let mut t = TerminalQuadratic::default();
+        c.terminal_quadratic(&x, &mut t);
+        let tmodel = t.q + t.q_x.dot(&dx) + 0.5 * (t.hess_xx * dx).dot(&dx);
+        assert!((tmodel - c.terminal(&(x + dx))).abs() < 1e-13);
+    }
+
+    #[test]
+    fn bad_weights_and_lengths_are_errors() {
+        let z2 = SVector::<f64, 1>::zeros();
+        let err = QuadraticTrackingCost::<1, 1>::new(
+            vec![z2; 3],
+            vec![z2; 2],
+            vec![SMatrix::identity(); 2],
+            vec![SMatrix::identity(), SMatrix::from([[-1.0]])],
+            SMatrix::identity(),
+        )
+        .unwrap_err();
+        assert_eq!(
+            err,
+            SolverError::RNotPositiveDefinite {
+                iteration: 0,
+                stage: 1
+            }
+        );
+        let err = QuadraticTrackingCost::<1, 1>::new(
+            vec![z2; 2],
+            vec![z2; 2],
+            vec![SMatrix::identity(); 2],
+            vec![SMatrix::identity(); 2],
+            SMatrix::identity(),
+        )
+        .unwrap_err();
+        assert_eq!(
+            err,
+            SolverError::WrongLength {
+                what: "x_ref",
+                expected: 3,
+                found: 2
+            }
+        );
+    }
+}

@@ -1,0 +1,167 @@
+//! The LQ subproblem (6)-(8) of one Gauss-Newton iteration and its solution by the Riccati recursion with
+//! defects (10)-(12) and the linear forward sweep (14)-(15).
+//!
+//! Storage is one `Vec` of fixed-size matrices per quantity, allocated once for a horizon and reused, so
+//! that large states (NX = 36, NU = 12) live on the heap and the sweeps allocate nothing.
+
+use crate::cost::{StageQuadratic, TerminalQuadratic};
+use nalgebra::{Cholesky, SMatrix, SVector};
+
+/// Data of the LQ subproblem: min sum_n l_n(dx_n, du_n) + l_N(dx_N) subject to
+/// dx_{n+1} = A_n dx_n + B_n du_n + d_n, dx_0 = 0.
+#[derive(Debug, Clone)]
+pub struct LqProblem<const NX: usize, const NU: usize> {
+    pub a: Vec<SMatrix<f64, NX, NX>>,
+    pub b: Vec<SMatrix<f64, NX, NU>>,
+    pub d: Vec<SVector<f64, NX>>,
+    pub stage: Vec<StageQuadratic<NX, NU>>,
+    pub terminal: TerminalQuadratic<NX>,
+}
+
+impl<const NX: usize, const NU: usize> LqProblem<NX, NU> {
+    /// A zero problem of `stages` stages.
+    pub fn zeros(stages: usize) -> Self {
+        Self {
+            a: vec![SMatrix::zeros(); stages],
+            b: vec![SMatrix::zeros(); stages],
+            d: vec![SVector::zeros(); stages],
+            stage: vec![StageQuadratic::default(); stages],
+            terminal: TerminalQuadratic::default(),
+        }
+    }
+
+    pub fn stages(&self) -> usize {
+        self.a.len()
+    }
+}
+
+/// Solution of the LQ subproblem: the affine policy du_n = l_n + L_n dx_n, the value function
+/// V_n(dx) = s_n' dx + 1/2 dx' S_n dx (constant dropped, eq. 13 is not needed) and the full-step increments.
+#[derive(Debug, Clone)]
+pub struct LqSolution<const NX: usize, const NU: usize> {
+    /// Feedforward l_n = -H_n^{-1} h_n.
+    pub ff: Vec<SVector<f64, NU>>,
+    /// Feedback L_n = -H_n^{-1} G_n.
+    pub gain: Vec<SMatrix<f64, NU, NX>>,
+    /// S_n, n = 0..=N.
+    pub value_hess: Vec<SMatrix<f64, NX, NX>>,
+    /// s_n, n = 0..=N.
+    pub value_grad: Vec<SVector<f64, NX>>,
+    /// dx_n, n = 0..=N, from the forward sweep.
+    pub dx: Vec<SVector<f64, NX>>,
+    /// du_n, n = 0..N, from the forward sweep.
+    pub du: Vec<SVector<f64, NU>>,
+    /// Stages whose H_n was regularised in the last backward sweep.
+    pub regularised: usize,
+}
+
+impl<const NX: usize, const NU: usize> LqSolution<NX, NU> {
+    pub fn zeros(stages: usize) -> Self {
+        Self {
+            ff: vec![SVector::zeros(); stages],
+            gain: vec![SMatrix::zeros(); stages],
+            value_hess: vec![SMatrix::zeros(); stages + 1],
+            value_grad: vec![SVector::zeros(); stages + 1],
+            dx: vec![SVector::zeros(); stages + 1],
+            du: vec![SVector::zeros(); stages],
+            regularised: 0,
+        }
+    }
+}
+
+/// Initial relative shift of the regularisation (see [`factor_regularised`]).
+pub const H_SHIFT_INITIAL: f64 = 1e-9;
+
+/// Cholesky factor of H, or, when H is not (numerically) positive definite, of H + tau I with the smallest
+/// tau in the sequence tau_j = `H_SHIFT_INITIAL` * max(1, max_i |H_ii|) * 10^j that makes it positive
+/// definite (a Levenberg-Marquardt shift, at most 40 tries). The shift leaves the step direction unchanged
+/// for every well-curved H (no shift at all) and keeps it finite and a descent direction when H is flat or
+/// indefinite. With a Gauss-Newton cost (Q >= 0, R > 0) H is positive definite in exact arithmetic, so the
+/// shift only guards against round-off and against costs whose Hessian is not Gauss-Newton. Returns the
+/// factor and whether H was shifted; `None` when H is not finite.
+pub fn factor_regularised<const NU: usize>(
+    h: &SMatrix<f64, NU, NU>,
+) -> Option<(Cholesky<f64, nalgebra::Const<NU>>, bool)> {
+    if let Some(c) = h.cholesky() {
+        return Some((c, false));
+    }
+    if !h.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let mut tau = H_SHIFT_INITIAL * h.diagonal().amax().max(1.0);
+    for _ in 0..40 {
+        let mut shifted = *h;
+        for i in 0..NU {
+            shifted[(i, i)] += tau;
+        }
+        if let Some(c) = shifted.cholesky() {
+            return Some((c, true));
+        }
+        tau *= 10.0;
+    }
+    None
+}
+
+/// H_n could not be factorised even after regularisation (it is not finite).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("H of stage {stage} is not finite; the Riccati sweep cannot continue")]
+pub struct RiccatiError {
+    pub stage: usize,
+}
+
+/// Riccati backward sweep with defects, n = N-1 down to 0:
+///
+/// h = q_u + B'(s' + S' d), G = P + B' S' A, H = R + B' S' B, l = -H^{-1} h, L = -H^{-1} G,
+/// S = Q + A' S' A + L' H L + L' G + G' L, s = q_x + A'(s' + S' d) + G' l + L'(h + H l),
+///
+/// with S_N = Q_N, s_N = q_N. For the exact minimiser (L = -H^{-1} G, l = -H^{-1} h) the S-update is
+/// eq. (11), Q + A'S'A - L'HL, and the last term of s vanishes (eq. 12); the general form used here is the
+/// value of the policy actually taken, so it stays consistent when H was regularised.
+pub fn backward_sweep<const NX: usize, const NU: usize>(
+    p: &LqProblem<NX, NU>,
+    sol: &mut LqSolution<NX, NU>,
+) -> Result<(), RiccatiError> {
+    let n_stages = p.stages();
+    sol.value_hess[n_stages] = p.terminal.hess_xx;
+    sol.value_grad[n_stages] = p.terminal.q_x;
+    sol.regularised = 0;
+    for n in (0..n_stages).rev() {
+        let (a, b, d, c) = (&p.a[n], &p.b[n], &p.d[n], &p.stage[n]);
+        let s_next = sol.value_hess[n + 1];
+        let sv_next = sol.value_grad[n + 1] + s_next * d;
+        let bt_s = b.transpose() * s_next;
+        let h = c.q_u + b.tr_mul(&sv_next);
+        let g = c.hess_ux + bt_s * a;
+        let hm = c.hess_uu + bt_s * b;
+        let hm = (hm + hm.transpose()) * 0.5;
+        let (chol, modified) = factor_regularised(&hm).ok_or(RiccatiError { stage: n })?;
+        sol.regularised += modified as usize;
+        let l = -chol.solve(&h);
+        let gain = -chol.solve(&g);
+        let lt_g = gain.tr_mul(&g);
+        let s = c.hess_xx
+            + a.tr_mul(&(s_next * a))
+            + gain.tr_mul(&(hm * gain))
+            + lt_g
+            + lt_g.transpose();
+        sol.value_hess[n] = (s + s.transpose()) * 0.5;
+        sol.value_grad[n] = c.q_x + a.tr_mul(&sv_next) + g.tr_mul(&l) + gain.tr_mul(&(h + hm * l));
+        sol.ff[n] = l;
+        sol.gain[n] = gain;
+    }
+    Ok(())
+}
+
+/// Linear forward sweep: dx_0 = 0, du_n = l_n + L_n dx_n, dx_{n+1} = A_n dx_n + B_n du_n + d_n, which is
+/// eqs. (14)-(15) written in increments.
+pub fn forward_sweep<const NX: usize, const NU: usize>(
+    p: &LqProblem<NX, NU>,
+    sol: &mut LqSolution<NX, NU>,
+) {
+    sol.dx[0].fill(0.0);
+    for n in 0..p.stages() {
+        let du = sol.ff[n] + sol.gain[n] * sol.dx[n];
+        sol.dx[n + 1] = p.a[n] * sol.dx[n] + p.b[n] * du + p.d[n];
+        sol.du[n] = du;
+    }
+}

@@ -1,0 +1,944 @@
+//! Algorithm 1 of the paper, the generalised iLQR-GNMS(M) iteration, for every member of the family.
+//!
+//! One iteration: sensitivities A_n, B_n at the current iterate (parallel over stages), Gauss-Newton
+//! quadratisation of the cost (parallel over stages), Riccati backward sweep with defects, linear forward
+//! sweep, and a globalised update: the M shooting intervals are rolled out (in parallel, one task per
+//! interval) from the updated interval start states, open loop with the updated controls or closed loop with
+//! the Riccati feedback, overwriting the states (and closed loop, the controls) inside each interval. Defects
+//! d_n = F(x_n, u_n) - x_{n+1} are then non-zero only at the last stage of each interval but the last one.
+//!
+//! Determinism: parallel work only ever writes per-stage or per-interval slots; every reduction (cost, defect
+//! sum, merit, norms) is a sequential sum in stage order, so a solve is bit-for-bit identical for every
+//! thread count.
+
+use crate::cost::Cost;
+use crate::dynamics::DiscreteDynamics;
+use crate::error::SolverError;
+use crate::lq::{backward_sweep, forward_sweep, LqProblem, LqSolution};
+use crate::variant::{Partition, Variant};
+use nalgebra::{SMatrix, SVector};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Globalisation of the Gauss-Newton step.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum LineSearch {
+    /// Always take the full step alpha = 1 (the paper's Fig. 2 setting). A rollout that produces NaN or
+    /// inf ends the solve with [`Status::Diverged`].
+    FullStep,
+    /// Backtracking on the merit J + mu * sum_n |d_n|_1: alpha = 1, contraction, contraction^2, ... until
+    /// the Armijo condition merit(alpha) <= merit(0) + armijo * alpha * D holds, D being the directional
+    /// derivative of the merit along the LQ step (when D >= 0, plain decrease is required). A relative
+    /// slack of [`MERIT_ROUNDOFF`] absorbs round-off near convergence. Trials are sequential: the accepted
+    /// step is always the largest acceptable one.
+    Backtracking {
+        contraction: f64,
+        max_trials: usize,
+        armijo: f64,
+    },
+}
+
+impl Default for LineSearch {
+    fn default() -> Self {
+        LineSearch::Backtracking {
+            contraction: 0.5,
+            max_trials: 30,
+            armijo: 1e-4,
+        }
+    }
+}
+
+/// Relative slack on the merit in the line-search acceptance test, so that steps whose merit change is
+/// below round-off are not rejected near the solution.
+pub const MERIT_ROUNDOFF: f64 = 1e-12;
+
+/// The weight mu of the defects in the merit function.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum MeritWeight {
+    /// mu_k = max(mu_{k-1}, 2 * max_n |lambda_{n+1}|_inf), with lambda_{n+1} = s_{n+1} + S_{n+1} dx_{n+1}
+    /// the multipliers of the linearised dynamics in the LQ solution (the gradient of the value function
+    /// along the new trajectory). The L1 merit is an exact penalty once mu exceeds the dual (infinity) norm
+    /// of the multipliers; the factor 2 is the safety margin, and never decreasing mu keeps the merit
+    /// comparable between iterations.
+    Auto,
+    /// A fixed mu >= 0.
+    Fixed(f64),
+}
+
+/// Immutable settings of a solve.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Settings {
+    pub variant: Variant,
+    pub max_iterations: usize,
+    /// Stop when |J_k - J_{k-1}| / |J_k| < j_rel_min ...
+    pub j_rel_min: f64,
+    /// ... and sum_n |d_n|_1 < d_max.
+    pub d_max: f64,
+    pub line_search: LineSearch,
+    pub merit_weight: MeritWeight,
+    /// Worker threads of the solver's own pool (>= 1).
+    pub threads: usize,
+    /// Keep a copy of (x, u, d) after every iteration in [`SolveResult::iterates`] (for plots).
+    pub store_iterates: bool,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            variant: Variant::gnms(),
+            max_iterations: 100,
+            j_rel_min: 1e-9,
+            d_max: 1e-9,
+            line_search: LineSearch::default(),
+            merit_weight: MeritWeight::Auto,
+            threads: 1,
+            store_iterates: false,
+        }
+    }
+}
+
+impl Settings {
+    fn validate(&self) -> Result<(), SolverError> {
+        let bad = |name, value: String, why| Err(SolverError::InvalidSetting { name, value, why });
+        if self.threads == 0 {
+            return bad("threads", "0".into(), "need at least one thread");
+        }
+        if !(self.j_rel_min >= 0.0 && self.j_rel_min.is_finite()) {
+            return bad(
+                "j_rel_min",
+                self.j_rel_min.to_string(),
+                "must be finite and >= 0",
+            );
+        }
+        if !(self.d_max >= 0.0 && self.d_max.is_finite()) {
+            return bad("d_max", self.d_max.to_string(), "must be finite and >= 0");
+        }
+        if let MeritWeight::Fixed(mu) = self.merit_weight {
+            if !(mu >= 0.0 && mu.is_finite()) {
+                return bad("merit_weight", mu.to_string(), "must be finite and >= 0");
+            }
+        }
+        if let LineSearch::Backtracking {
+            contraction,
+            max_trials,
+            armijo,
+        } = self.line_search
+        {
+            if !(contraction > 0.0 && contraction < 1.0) {
+                return bad("contraction", contraction.to_string(), "must lie in (0, 1)");
+            }
+            if max_trials == 0 {
+                return bad("max_trials", "0".into(), "need at least one trial");
+            }
+            if !(0.0..1.0).contains(&armijo) {
+                return bad("armijo", armijo.to_string(), "must lie in [0, 1)");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The optimal control problem (1)-(2): dynamics, cost, initial state and number of stages N.
+#[derive(Debug, Clone)]
+pub struct Problem<D, C, const NX: usize, const NU: usize> {
+    pub dynamics: D,
+    pub cost: C,
+    pub x0: SVector<f64, NX>,
+    pub stages: usize,
+}
+
+/// Initial guess (Sec. III-D): states x_0..x_N, controls u_0..u_{N-1}, and optionally a feedback law
+/// K_n used by the initial rollout, u_j = u_j + K_j (x_j - x_j^guess), inside each shooting interval.
+/// `x[0]` is replaced by the problem's `x0`.
+#[derive(Debug, Clone)]
+pub struct InitialGuess<const NX: usize, const NU: usize> {
+    pub x: Vec<SVector<f64, NX>>,
+    pub u: Vec<SVector<f64, NU>>,
+    pub feedback: Option<Vec<SMatrix<f64, NU, NX>>>,
+}
+
+/// Why a solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Status {
+    /// Relative cost change below j_rel_min and defect sum below d_max.
+    Converged,
+    /// max_iterations reached first.
+    MaxIterations,
+    /// A full-step rollout produced NaN or inf at `stage` in `iteration`; the result holds the last finite
+    /// iterate.
+    Diverged { iteration: usize, stage: usize },
+    /// No trial step of `iteration` was acceptable; the result holds the last accepted iterate.
+    LineSearchFailed { iteration: usize },
+}
+
+/// Wall-clock time of each phase of one iteration, in milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PhaseTimes {
+    /// Sensitivities A_n, B_n at the current iterate.
+    pub sensitivities_ms: f64,
+    /// Gauss-Newton quadratic models of the cost.
+    pub quadratisation_ms: f64,
+    pub backward_ms: f64,
+    pub forward_ms: f64,
+    /// Nonlinear rollouts of the shooting intervals (all trials), part of the line search.
+    pub rollout_ms: f64,
+    /// The whole globalisation: trial rollouts, cost and merit evaluation.
+    pub line_search_ms: f64,
+}
+
+/// What one iteration produced (iteration 0 is the initial rollout of the guess).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct IterationRecord {
+    pub iteration: usize,
+    pub cost: f64,
+    /// sum_n |d_n|_1.
+    pub defect_sum: f64,
+    pub merit: f64,
+    pub merit_weight: f64,
+    /// |U^{k} - U^{k-1}|_2 over all stages: the control update actually applied.
+    pub du_norm: f64,
+    /// Accepted step size alpha (0 for iteration 0).
+    pub step: f64,
+    pub line_search_trials: usize,
+    /// Stages whose H_n was regularised in the backward sweep.
+    pub regularised_stages: usize,
+    pub times: PhaseTimes,
+    pub time_ms: f64,
+}
+
+/// A stored iterate: states, controls and defects after an iteration.
+#[derive(Debug, Clone)]
+pub struct Iterate<const NX: usize, const NU: usize> {
+    pub x: Vec<SVector<f64, NX>>,
+    pub u: Vec<SVector<f64, NU>>,
+    pub defects: Vec<SVector<f64, NX>>,
+}
+
+/// The outcome of [`Solver::solve`].
+#[derive(Debug, Clone)]
+pub struct SolveResult<const NX: usize, const NU: usize> {
+    pub status: Status,
+    /// Resolved number of shooting intervals M.
+    pub intervals: usize,
+    pub iterations: Vec<IterationRecord>,
+    pub x: Vec<SVector<f64, NX>>,
+    pub u: Vec<SVector<f64, NU>>,
+    pub defects: Vec<SVector<f64, NX>>,
+    /// Riccati feedback gains L_n of the last LQ solve: a time-varying stabilising controller.
+    pub feedback: Vec<SMatrix<f64, NU, NX>>,
+    /// Iterates 0, 1, ... when [`Settings::store_iterates`] is set.
+    pub iterates: Vec<Iterate<NX, NU>>,
+}
+
+impl<const NX: usize, const NU: usize> SolveResult<NX, NU> {
+    pub fn converged(&self) -> bool {
+        self.status == Status::Converged
+    }
+
+    /// The final record.
+    pub fn last(&self) -> &IterationRecord {
+        // `iterations` always holds at least the record of iteration 0.
+        &self.iterations[self.iterations.len() - 1]
+    }
+
+    /// Estimate of the asymptotic contraction rate C of eq. (16) from the control updates.
+    ///
+    /// For a linearly converging iteration U^k - U* ~ C^k, so the update norms |U^{k+1} - U^k| contract
+    /// with the same C. The estimate is the geometric mean of the last (up to) three ratios
+    /// |dU^{k+1}| / |dU^k| among the updates above round-off (1e-10 times the largest update), skipping the
+    /// first update, which reflects the initial guess rather than the local rate. `None` when fewer than
+    /// two such updates exist.
+    pub fn contraction_rate(&self) -> Option<f64> {
+        contraction_rate(&self.iterations)
+    }
+}
+
+/// See [`SolveResult::contraction_rate`].
+pub fn contraction_rate(records: &[IterationRecord]) -> Option<f64> {
+    let du: Vec<f64> = records
+        .iter()
+        .filter(|r| r.iteration >= 2)
+        .map(|r| r.du_norm)
+        .collect();
+    let max = du.iter().cloned().fold(0.0, f64::max);
+    let floor = 1e-10 * max;
+    let above: Vec<f64> = du.into_iter().take_while(|&d| d > floor).collect();
+    if above.len() < 2 {
+        return None;
+    }
+    let ratios: Vec<f64> = above.windows(2).map(|w| w[1] / w[0]).collect();
+    let tail = &ratios[ratios.len().saturating_sub(3)..];
+    Some((tail.iter().map(|r| r.ln()).sum::<f64>() / tail.len() as f64).exp())
+}
+
+/// Per-iteration buffers, allocated once in [`Solver::new`] and reused by every iteration and solve.
+struct Workspace<const NX: usize, const NU: usize> {
+    x: Vec<SVector<f64, NX>>,
+    u: Vec<SVector<f64, NU>>,
+    x_trial: Vec<SVector<f64, NX>>,
+    u_trial: Vec<SVector<f64, NU>>,
+    d_trial: Vec<SVector<f64, NX>>,
+    stage_cost: Vec<f64>,
+    lq: LqProblem<NX, NU>,
+    sol: LqSolution<NX, NU>,
+}
+
+/// Where the controls inside a shooting interval come from during a rollout:
+/// u_j = u_ref_j + alpha * ff_j + gain_j (x_j - x_ref_j).
+struct Policy<'a, const NX: usize, const NU: usize> {
+    x_ref: &'a [SVector<f64, NX>],
+    u_ref: &'a [SVector<f64, NU>],
+    ff: &'a [SVector<f64, NU>],
+    alpha: f64,
+    gain: &'a [SMatrix<f64, NU, NX>],
+}
+
+/// The solver: problem, settings, thread pool and workspace.
+pub struct Solver<D, C, const NX: usize, const NU: usize> {
+    problem: Problem<D, C, NX, NU>,
+    settings: Settings,
+    partition: Partition,
+    pool: rayon::ThreadPool,
+    ws: Workspace<NX, NU>,
+    state: Option<RunState>,
+}
+
+/// Progress of the current solve.
+#[derive(Debug, Clone, Copy)]
+struct RunState {
+    iteration: usize,
+    cost: f64,
+    defect_sum: f64,
+    merit_weight: f64,
+}
+
+/// What [`Solver::iterate`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum IterationOutcome {
+    /// A step was taken; the solve may continue.
+    Continue(IterationRecord),
+    /// A step was taken and the stopping test holds.
+    Converged(IterationRecord),
+    /// The solve cannot continue.
+    Stopped(Status),
+}
+
+/// Thread stacks of the pool: rollouts of a 36-state model keep a few dozen 36x36 matrices on the stack.
+const POOL_STACK_BYTES: usize = 16 << 20;
+
+impl<D, C, const NX: usize, const NU: usize> Solver<D, C, NX, NU>
+where
+    D: DiscreteDynamics<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    /// Checks the problem and settings, splits the horizon, builds the thread pool and allocates the
+    /// workspace.
+    pub fn new(problem: Problem<D, C, NX, NU>, settings: Settings) -> Result<Self, SolverError> {
+        let n = problem.stages;
+        if n == 0 {
+            return Err(SolverError::EmptyHorizon);
+        }
+        if let Some(found) = problem.cost.stages() {
+            if found != n {
+                return Err(SolverError::WrongLength {
+                    what: "cost stages",
+                    expected: n,
+                    found,
+                });
+            }
+        }
+        if let Some(stage) = problem.x0.iter().position(|v| !v.is_finite()) {
+            return Err(SolverError::NonFiniteGuess { what: "x0", stage });
+        }
+        settings.validate()?;
+        let partition = Partition::new(n, settings.variant.interval_count(n)?)?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(settings.threads)
+            .stack_size(POOL_STACK_BYTES)
+            .build()
+            .map_err(|e| SolverError::ThreadPool(e.to_string()))?;
+        let ws = Workspace {
+            x: vec![SVector::zeros(); n + 1],
+            u: vec![SVector::zeros(); n],
+            x_trial: vec![SVector::zeros(); n + 1],
+            u_trial: vec![SVector::zeros(); n],
+            d_trial: vec![SVector::zeros(); n],
+            stage_cost: vec![0.0; n],
+            lq: LqProblem::zeros(n),
+            sol: LqSolution::zeros(n),
+        };
+        Ok(Self {
+            problem,
+            settings,
+            partition,
+            pool,
+            ws,
+            state: None,
+        })
+    }
+
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    pub fn problem(&self) -> &Problem<D, C, NX, NU> {
+        &self.problem
+    }
+
+    pub fn partition(&self) -> &Partition {
+        &self.partition
+    }
+
+    /// Current states, controls and defects.
+    pub fn current(
+        &self,
+    ) -> (
+        &[SVector<f64, NX>],
+        &[SVector<f64, NU>],
+        &[SVector<f64, NX>],
+    ) {
+        (&self.ws.x, &self.ws.u, &self.ws.lq.d)
+    }
+
+    /// Runs Algorithm 1 from `guess` until a stopping test holds.
+    pub fn solve(
+        &mut self,
+        guess: &InitialGuess<NX, NU>,
+    ) -> Result<SolveResult<NX, NU>, SolverError> {
+        let first = self.initialize(guess)?;
+        let mut records = vec![first];
+        let mut iterates = Vec::new();
+        if self.settings.store_iterates {
+            iterates.push(self.snapshot());
+        }
+        let mut status = Status::MaxIterations;
+        for _ in 0..self.settings.max_iterations {
+            match self.iterate()? {
+                IterationOutcome::Continue(r) => records.push(r),
+                IterationOutcome::Converged(r) => {
+                    records.push(r);
+                    status = Status::Converged;
+                }
+                IterationOutcome::Stopped(s) => {
+                    status = s;
+                    break;
+                }
+            }
+            if self.settings.store_iterates {
+                iterates.push(self.snapshot());
+            }
+            if status == Status::Converged {
+                break;
+            }
+        }
+        Ok(SolveResult {
+            status,
+            intervals: self.partition.intervals(),
+            iterations: records,
+            x: self.ws.x.clone(),
+            u: self.ws.u.clone(),
+            defects: self.ws.lq.d.clone(),
+            feedback: self.ws.sol.gain.clone(),
+            iterates,
+        })
+    }
+
+    fn snapshot(&self) -> Iterate<NX, NU> {
+        Iterate {
+            x: self.ws.x.clone(),
+            u: self.ws.u.clone(),
+            defects: self.ws.lq.d.clone(),
+        }
+    }
+
+    /// Checks the guess and performs the initial multiple-shooting rollouts (with the guess's feedback law
+    /// inside the intervals, if any). Returns the record of iteration 0.
+    pub fn initialize(
+        &mut self,
+        guess: &InitialGuess<NX, NU>,
+    ) -> Result<IterationRecord, SolverError> {
+        let start = Instant::now();
+        let n = self.problem.stages;
+        check_len("x guess", guess.x.len(), n + 1)?;
+        check_len("u guess", guess.u.len(), n)?;
+        check_finite("x guess", &guess.x)?;
+        check_finite("u guess", &guess.u)?;
+        if let Some(k) = &guess.feedback {
+            check_len("feedback", k.len(), n)?;
+            if let Some(stage) = k.iter().position(|m| !m.iter().all(|v| v.is_finite())) {
+                return Err(SolverError::NonFiniteGuess {
+                    what: "feedback",
+                    stage,
+                });
+            }
+        }
+        let ws = &mut self.ws;
+        ws.x_trial.copy_from_slice(&guess.x);
+        ws.x_trial[0] = self.problem.x0;
+        ws.u_trial.copy_from_slice(&guess.u);
+        // The LQ feedforward is the zero policy here (alpha = 0), the feedback that of the guess.
+        ws.sol.ff.iter_mut().for_each(|l| l.fill(0.0));
+        match &guess.feedback {
+            Some(k) => ws.sol.gain.copy_from_slice(k),
+            None => ws.sol.gain.iter_mut().for_each(|l| l.fill(0.0)),
+        }
+        let policy = Policy {
+            x_ref: &guess.x,
+            u_ref: &guess.u,
+            ff: &ws.sol.ff,
+            alpha: 0.0,
+            gain: &ws.sol.gain,
+        };
+        let closed = guess.feedback.is_some();
+        if let Some(stage) = rollout(
+            &self.pool,
+            &self.partition,
+            &self.problem.dynamics,
+            closed.then_some(&policy),
+            &mut ws.x_trial,
+            &mut ws.u_trial,
+            &mut ws.d_trial,
+        ) {
+            return Err(SolverError::NonFiniteRollout {
+                iteration: 0,
+                stage,
+            });
+        }
+        let cost = evaluate_cost(
+            &self.pool,
+            &self.problem.cost,
+            &ws.x_trial,
+            &ws.u_trial,
+            &mut ws.stage_cost,
+        )
+        .map_err(|stage| SolverError::NonFiniteCost {
+            iteration: 0,
+            stage,
+        })?;
+        std::mem::swap(&mut ws.x, &mut ws.x_trial);
+        std::mem::swap(&mut ws.u, &mut ws.u_trial);
+        std::mem::swap(&mut ws.lq.d, &mut ws.d_trial);
+        let defect_sum = l1_sum(&ws.lq.d);
+        let merit_weight = match self.settings.merit_weight {
+            MeritWeight::Auto => 0.0,
+            MeritWeight::Fixed(mu) => mu,
+        };
+        self.state = Some(RunState {
+            iteration: 0,
+            cost,
+            defect_sum,
+            merit_weight,
+        });
+        let elapsed = ms(start);
+        Ok(IterationRecord {
+            iteration: 0,
+            cost,
+            defect_sum,
+            merit: cost + merit_weight * defect_sum,
+            merit_weight,
+            du_norm: 0.0,
+            step: 0.0,
+            line_search_trials: 0,
+            regularised_stages: 0,
+            times: PhaseTimes {
+                rollout_ms: elapsed,
+                line_search_ms: elapsed,
+                ..Default::default()
+            },
+            time_ms: elapsed,
+        })
+    }
+
+    /// One iteration of Algorithm 1 from the current iterate.
+    pub fn iterate(&mut self) -> Result<IterationOutcome, SolverError> {
+        let mut st = self.state.ok_or(SolverError::NotInitialized)?;
+        let k = st.iteration + 1;
+        let t_start = Instant::now();
+        let mut times = PhaseTimes::default();
+        let n = self.problem.stages;
+        let Self {
+            problem,
+            settings,
+            partition,
+            pool,
+            ws,
+            ..
+        } = self;
+
+        // Sensitivities, parallel over stages.
+        let t = Instant::now();
+        {
+            let (x, u, dynamics) = (&ws.x, &ws.u, &problem.dynamics);
+            pool.install(|| {
+                ws.lq
+                    .a
+                    .par_iter_mut()
+                    .zip(ws.lq.b.par_iter_mut())
+                    .enumerate()
+                    .for_each(|(i, (a, b))| {
+                        dynamics.step_with_sensitivities(i, &x[i], &u[i], a, b);
+                    })
+            });
+        }
+        if let Some(stage) = (0..n).find(|&i| !all_finite(&ws.lq.a[i]) || !all_finite(&ws.lq.b[i]))
+        {
+            return Err(SolverError::NonFiniteRollout {
+                iteration: k,
+                stage,
+            });
+        }
+        times.sensitivities_ms = ms(t);
+
+        // Gauss-Newton cost models, parallel over stages; R_n must be positive definite.
+        let t = Instant::now();
+        {
+            let (x, u, cost) = (&ws.x, &ws.u, &problem.cost);
+            let bad = pool.install(|| {
+                ws.lq
+                    .stage
+                    .par_iter_mut()
+                    .enumerate()
+                    .filter_map(|(i, m)| {
+                        cost.stage_quadratic(i, &x[i], &u[i], m);
+                        let finite = m.q.is_finite()
+                            && all_finite(&m.q_x)
+                            && all_finite(&m.q_u)
+                            && all_finite(&m.hess_xx)
+                            && all_finite(&m.hess_uu)
+                            && all_finite(&m.hess_ux);
+                        if !finite {
+                            Some((i, false))
+                        } else if m.hess_uu.cholesky().is_none() {
+                            Some((i, true))
+                        } else {
+                            None
+                        }
+                    })
+                    .min()
+            });
+            match bad {
+                Some((stage, false)) => {
+                    return Err(SolverError::NonFiniteCost {
+                        iteration: k,
+                        stage,
+                    })
+                }
+                Some((stage, true)) => {
+                    return Err(SolverError::RNotPositiveDefinite {
+                        iteration: k,
+                        stage,
+                    })
+                }
+                None => {}
+            }
+            problem.cost.terminal_quadratic(&x[n], &mut ws.lq.terminal);
+            let t = &ws.lq.terminal;
+            if !(t.q.is_finite() && all_finite(&t.q_x) && all_finite(&t.hess_xx)) {
+                return Err(SolverError::NonFiniteCost {
+                    iteration: k,
+                    stage: n,
+                });
+            }
+        }
+        times.quadratisation_ms = ms(t);
+
+        let t = Instant::now();
+        backward_sweep(&ws.lq, &mut ws.sol).map_err(|e| SolverError::NonFiniteCost {
+            iteration: k,
+            stage: e.stage,
+        })?;
+        times.backward_ms = ms(t);
+
+        let t = Instant::now();
+        forward_sweep(&ws.lq, &mut ws.sol);
+        if let MeritWeight::Auto = settings.merit_weight {
+            let lambda_max = (0..n)
+                .map(|i| {
+                    (ws.sol.value_grad[i + 1] + ws.sol.value_hess[i + 1] * ws.sol.dx[i + 1]).amax()
+                })
+                .fold(0.0, f64::max);
+            st.merit_weight = st.merit_weight.max(2.0 * lambda_max);
+        }
+        let mu = st.merit_weight;
+        // Directional derivative of the merit along the LQ step (the linearised defects vanish at alpha=1).
+        let mut slope = ws.lq.terminal.q_x.dot(&ws.sol.dx[n]) - mu * st.defect_sum;
+        for i in 0..n {
+            slope += ws.lq.stage[i].q_x.dot(&ws.sol.dx[i]) + ws.lq.stage[i].q_u.dot(&ws.sol.du[i]);
+        }
+        times.forward_ms = ms(t);
+
+        // Globalisation: rollouts of the shooting intervals from the updated starts.
+        let t_ls = Instant::now();
+        let merit0 = st.cost + mu * st.defect_sum;
+        let (contraction, max_trials, armijo) = match settings.line_search {
+            LineSearch::FullStep => (1.0, 1, None),
+            LineSearch::Backtracking {
+                contraction,
+                max_trials,
+                armijo,
+            } => (contraction, max_trials, Some(armijo)),
+        };
+        let mut alpha = 1.0;
+        let mut accepted = None;
+        let mut trials = 0;
+        for _ in 0..max_trials {
+            trials += 1;
+            let t = Instant::now();
+            for i in 0..=n {
+                ws.x_trial[i] = ws.x[i] + ws.sol.dx[i] * alpha;
+            }
+            for i in 0..n {
+                ws.u_trial[i] = ws.u[i] + ws.sol.du[i] * alpha;
+            }
+            let policy = Policy {
+                x_ref: &ws.x,
+                u_ref: &ws.u,
+                ff: &ws.sol.ff,
+                alpha,
+                gain: &ws.sol.gain,
+            };
+            let blown = rollout(
+                pool,
+                partition,
+                &problem.dynamics,
+                settings.variant.closed_loop.then_some(&policy),
+                &mut ws.x_trial,
+                &mut ws.u_trial,
+                &mut ws.d_trial,
+            );
+            times.rollout_ms += ms(t);
+            let outcome = match blown {
+                Some(stage) => Err(stage),
+                None => evaluate_cost(
+                    pool,
+                    &problem.cost,
+                    &ws.x_trial,
+                    &ws.u_trial,
+                    &mut ws.stage_cost,
+                ),
+            };
+            match (outcome, armijo) {
+                (Err(stage), None) => {
+                    return Ok(IterationOutcome::Stopped(Status::Diverged {
+                        iteration: k,
+                        stage,
+                    }));
+                }
+                (Ok(cost), None) => {
+                    accepted = Some(cost);
+                    break;
+                }
+                (Ok(cost), Some(c)) => {
+                    let merit = cost + mu * l1_sum(&ws.d_trial);
+                    if merit <= merit0 + c * alpha * slope.min(0.0) + MERIT_ROUNDOFF * merit0.abs()
+                    {
+                        accepted = Some(cost);
+                        break;
+                    }
+                }
+                (Err(_), Some(_)) => {}
+            }
+            alpha *= contraction;
+        }
+        let Some(cost) = accepted else {
+            return Ok(IterationOutcome::Stopped(Status::LineSearchFailed {
+                iteration: k,
+            }));
+        };
+        let du_norm =
+            ws.u.iter()
+                .zip(&ws.u_trial)
+                .map(|(a, b)| (b - a).norm_squared())
+                .sum::<f64>()
+                .sqrt();
+        std::mem::swap(&mut ws.x, &mut ws.x_trial);
+        std::mem::swap(&mut ws.u, &mut ws.u_trial);
+        std::mem::swap(&mut ws.lq.d, &mut ws.d_trial);
+        times.line_search_ms = ms(t_ls);
+
+        let defect_sum = l1_sum(&ws.lq.d);
+        let rel = if cost != 0.0 {
+            ((cost - st.cost) / cost).abs()
+        } else {
+            (cost - st.cost).abs()
+        };
+        let done = rel < settings.j_rel_min && defect_sum < settings.d_max;
+        st = RunState {
+            iteration: k,
+            cost,
+            defect_sum,
+            merit_weight: mu,
+        };
+        self.state = Some(st);
+        let record = IterationRecord {
+            iteration: k,
+            cost,
+            defect_sum,
+            merit: cost + mu * defect_sum,
+            merit_weight: mu,
+            du_norm,
+            step: alpha,
+            line_search_trials: trials,
+            regularised_stages: self.ws.sol.regularised,
+            times,
+            time_ms: ms(t_start),
+        };
+        log::debug!("iteration {k}: cost {cost:.6e}, defects {defect_sum:.3e}, step {alpha}");
+        Ok(if done {
+            IterationOutcome::Converged(record)
+        } else {
+            IterationOutcome::Continue(record)
+        })
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
+    m.iter().all(|v| v.is_finite())
+}
+
+fn check_len(what: &'static str, found: usize, expected: usize) -> Result<(), SolverError> {
+    if found != expected {
+        return Err(SolverError::WrongLength {
+            what,
+            expected,
+            found,
+        });
+    }
+    Ok(())
+}
+
+fn check_finite<const R: usize>(
+    what: &'static str,
+    v: &[SVector<f64, R>],
+) -> Result<(), SolverError> {
+    match v.iter().position(|x| !all_finite(x)) {
+        Some(stage) => Err(SolverError::NonFiniteGuess { what, stage }),
+        None => Ok(()),
+    }
+}
+
+/// sum_n |d_n|_1, sequential in stage order.
+fn l1_sum<const NX: usize>(d: &[SVector<f64, NX>]) -> f64 {
+    d.iter().map(|v| v.lp_norm(1)).sum()
+}
+
+/// J = Phi(x_N) + sum_n L_n: stage costs in parallel into per-stage slots, summed sequentially.
+/// Err(stage) if a cost is not finite.
+fn evaluate_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
+    pool: &rayon::ThreadPool,
+    cost: &C,
+    x: &[SVector<f64, NX>],
+    u: &[SVector<f64, NU>],
+    slots: &mut [f64],
+) -> Result<f64, usize> {
+    pool.install(|| {
+        slots
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(i, c)| *c = cost.stage(i, &x[i], &u[i]))
+    });
+    let n = slots.len();
+    let mut total = 0.0;
+    for (i, c) in slots.iter().enumerate() {
+        if !c.is_finite() {
+            return Err(i);
+        }
+        total += c;
+    }
+    let terminal = cost.terminal(&x[n]);
+    if !terminal.is_finite() {
+        return Err(n);
+    }
+    Ok(total + terminal)
+}
+
+/// Rolls out every shooting interval from its start state, one parallel task per interval.
+///
+/// On entry `x[i]`, `u[i]` hold the start of each interval and `u` the open-loop controls; with a closed-loop
+/// `policy` the controls after an interval's first stage are overwritten by the policy. States after the
+/// start are overwritten by the integration, x_N included. On exit `d` holds the defects: zero inside the
+/// intervals and at the end of the last one, F(x_{e-1}, u_{e-1}) - x_e at every other interval end e.
+/// Returns the first stage (lowest index, so independent of scheduling) whose state or control is not
+/// finite, if any.
+fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
+    pool: &rayon::ThreadPool,
+    p: &Partition,
+    dynamics: &D,
+    policy: Option<&Policy<'_, NX, NU>>,
+    x: &mut [SVector<f64, NX>],
+    u: &mut [SVector<f64, NU>],
+    d: &mut [SVector<f64, NX>],
+) -> Option<usize> {
+    let n = p.stages();
+    // One interval: x, u, d are the interval's slices, `s` its first stage. The end state goes to d[last].
+    let run = |xs: &mut [SVector<f64, NX>],
+               us: &mut [SVector<f64, NU>],
+               ds: &mut [SVector<f64, NX>],
+               s: usize| {
+        let len = xs.len();
+        for j in 0..len {
+            if !all_finite(&xs[j]) || !all_finite(&us[j]) {
+                return Some(s + j);
+            }
+            let next = dynamics.step(s + j, &xs[j], &us[j]);
+            if j + 1 < len {
+                xs[j + 1] = next;
+                ds[j].fill(0.0);
+                if let Some(pl) = policy {
+                    let g = s + j + 1;
+                    us[j + 1] =
+                        pl.u_ref[g] + pl.ff[g] * pl.alpha + pl.gain[g] * (next - pl.x_ref[g]);
+                }
+            } else {
+                if !all_finite(&next) {
+                    return Some(s + j + 1);
+                }
+                ds[j] = next;
+            }
+        }
+        None
+    };
+    let split = p.short_count() * p.short_len();
+    let (l, long) = (p.short_len(), p.short_len() + 1);
+    let blown = pool.install(|| {
+        let (x1, x2) = x[..n].split_at_mut(split);
+        let (u1, u2) = u.split_at_mut(split);
+        let (d1, d2) = d.split_at_mut(split);
+        let a = x1
+            .par_chunks_mut(l)
+            .zip(u1.par_chunks_mut(l))
+            .zip(d1.par_chunks_mut(l))
+            .enumerate()
+            .filter_map(|(i, ((xs, us), ds))| run(xs, us, ds, i * l))
+            .min();
+        let b = if x2.is_empty() {
+            None
+        } else {
+            x2.par_chunks_mut(long)
+                .zip(u2.par_chunks_mut(long))
+                .zip(d2.par_chunks_mut(long))
+                .enumerate()
+                .filter_map(|(i, ((xs, us), ds))| run(xs, us, ds, split + i * long))
+                .min()
+        };
+        match (a, b) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    });
+    if blown.is_some() {
+        return blown;
+    }
+    // Interval ends, sequentially: defects against the next start, and x_N from the last interval.
+    for i in 1..p.intervals() {
+        let e = p.start(i);
+        d[e - 1] -= x[e];
+    }
+    x[n] = d[n - 1];
+    d[n - 1].fill(0.0);
+    None
+}
