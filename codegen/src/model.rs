@@ -14,4 +14,14 @@ pub trait GenericModel {
     fn nu(&self) -> usize;
     /// Writes f(x, u) into `xdot` (`x.len() == nx`, `u.len() == nu`, `xdot.len() == nx`).
     fn eval<T: Scalar>(&self, x: &[T], u: &[T], xdot: &mut [T]);
+
+    /// Where the code generator evaluates the model while tracing it (states, then controls; length
+    /// `nx + nu`). Only comparisons on traced values depend on it: they are decided at this point and
+    /// frozen into the generated code, so a branch-free model gives the same code for any point. The
+    /// default avoids zeros, which sit on the boundary of many branches (`abs`, `signum`, `x > 0`).
+    fn trace_point(&self) -> Vec<f64> {
+        (0..self.nx() + self.nu())
+            .map(|i| 0.1 + 0.01 * i as f64)
+            .collect()
+    }
 }

@@ -1,1 +1,11 @@
-//! Emitted code for the shipped models (committed for reading; refreshed by the code generator).
+//! Emitted code for the shipped models, committed for reading and review.
+//!
+//! Each module is one file written by `gnms_codegen::shipped::builder` (the root `build.rs` writes the
+//! same files into `OUT_DIR`, and the root test `generated_fresh` fails when this copy is stale). Do not
+//! edit the model files; refresh them with `cargo run -p gnms-codegen --release -- generated/src`.
+
+/// The paper's one-dimensional system x' = (1 + x) x + u.
+pub mod scalar;
+
+/// A cart-pole (4 states: position, angle, their rates; 1 control: force on the cart).
+pub mod cartpole;

@@ -1,0 +1,521 @@
+//! The `Builder`: what a `build.rs` calls, in the style of prost-build.
+//!
+//! ```no_run
+//! // build.rs
+//! use gnms_codegen::{models::CartPole, Builder, Integrator};
+//! fn main() -> Result<(), Box<dyn std::error::Error>> {
+//!     Builder::new()
+//!         .model(CartPole::default())
+//!         .integrator(Integrator::Rk4)
+//!         .substeps(2)
+//!         .generate()?; // writes $OUT_DIR/cartpole.rs
+//!     Ok(())
+//! }
+//! // lib.rs: pub mod cartpole { include!(concat!(env!("OUT_DIR"), "/cartpole.rs")); }
+//! ```
+//!
+//! Each model becomes one file `<name>.rs` with `NX`, `NU`, `f`, `jac`, `f_jac`, a unit type
+//! `<Name>Model` implementing `gnms_solver::ContinuousModel<NX, NU>`, and `discrete(dt)`, which wraps it
+//! in the solver's integrator with the Builder's scheme and sub-steps. The file has no inner attributes,
+//! so it can be `include!`d, and depends only on `gnms_solver` and `nalgebra`. The output is a pure
+//! function of the models and options: regenerating gives identical bytes.
+
+use crate::derive::{self, Layout, Seeding};
+use crate::emit::{self, Block, FunctionStats};
+use crate::trace::{Graph, Operand, TraceError};
+use crate::GenericModel;
+use proc_macro2::Literal;
+use quote::{format_ident, quote};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The explicit scheme of the discrete model the generated `discrete(dt)` builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Integrator {
+    Euler,
+    Rk4,
+}
+
+/// Default number of statements per emitted function before splitting. Chosen by measurement (README,
+/// "Code generation"): at opt-level 3, pieces of this size compile in roughly linear total time, while
+/// the per-call overhead of the pieces stays negligible; far below the ~7,000 statements at which full
+/// debug info crashes LLVM.
+pub const DEFAULT_SPLIT: usize = 2000;
+
+/// Why generation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    #[error(
+        "no output directory: set one with Builder::out_dir or run from a build script (OUT_DIR)"
+    )]
+    NoOutDir,
+    #[error("cannot write to output directory {path}: {source}")]
+    OutDir {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("no models given to the Builder")]
+    NoModels,
+    #[error("model name {name:?} is not a snake-case Rust identifier")]
+    InvalidName { name: String },
+    #[error("two models are named {name:?}")]
+    DuplicateName { name: String },
+    #[error("model {model}: {detail}")]
+    Dimensions { model: String, detail: String },
+    #[error(
+        "model {model}: no output depends on any state or control (the dynamics are constant)"
+    )]
+    Independent { model: String },
+    #[error("model {model}: the dynamics contain a NaN constant")]
+    NanConstant { model: String },
+    #[error("model {model}: tracing failed: {source}")]
+    Trace { model: String, source: TraceError },
+    #[error("model {model}: the model's eval panicked while tracing: {message}")]
+    Panicked { model: String, message: String },
+    #[error("invalid Builder option: {0}")]
+    Option(String),
+    #[error("model {model}: internal error formatting the emitted code: {source}")]
+    Format { model: String, source: syn::Error },
+}
+
+/// What generation produced for one model.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ModelReport {
+    pub name: String,
+    /// The generated file's name (`<name>.rs`).
+    pub file: String,
+    pub nx: usize,
+    pub nu: usize,
+    /// Inputs of the generated functions (nx + nu).
+    pub inputs: usize,
+    /// Outputs of `f_jac`: nx + nx^2 + nx nu.
+    pub outputs: usize,
+    /// Operations the traced code performed (f and all Jacobian columns), before any simplification.
+    pub ops_recorded: usize,
+    /// Operations of `f` after simplification and dead-code removal.
+    pub ops_f: usize,
+    /// Operations of `f_jac` after simplification and dead-code removal.
+    pub ops_f_jac: usize,
+    /// Operations of `jac` when emitted on its own (`None`: `jac` calls `f_jac`, which it would share
+    /// more than 90% of the work with).
+    pub ops_jac: Option<usize>,
+    /// Structurally non-zero entries of A_c (of nx^2) and B_c (of nx nu).
+    pub nnz_a: usize,
+    pub nnz_b: usize,
+    /// Pieces `f_jac` was split into, and values carried between them.
+    pub pieces: usize,
+    pub workspace: usize,
+    /// Comparisons on traced values (frozen at the trace point); non-zero means the model branches.
+    pub frozen_comparisons: usize,
+    /// Lines and bytes of the generated file.
+    pub lines: usize,
+    pub bytes: usize,
+    /// Wall time of tracing, emitting and formatting (seconds).
+    pub generation_seconds: f64,
+}
+
+/// Object-safe view of a [`GenericModel`], so that models of different types can be queued.
+trait Queued {
+    fn name(&self) -> String;
+    fn nx(&self) -> usize;
+    fn nu(&self) -> usize;
+    fn trace_point(&self) -> Vec<f64>;
+    fn trace_f(&self, point: &[f64]) -> Result<Graph, TraceError>;
+    fn trace_f_jac(&self, point: &[f64], seeding: Seeding) -> Result<Graph, TraceError>;
+}
+
+impl<M: GenericModel> Queued for M {
+    fn name(&self) -> String {
+        GenericModel::name(self).to_string()
+    }
+    fn nx(&self) -> usize {
+        GenericModel::nx(self)
+    }
+    fn nu(&self) -> usize {
+        GenericModel::nu(self)
+    }
+    fn trace_point(&self) -> Vec<f64> {
+        GenericModel::trace_point(self)
+    }
+    fn trace_f(&self, point: &[f64]) -> Result<Graph, TraceError> {
+        derive::trace_f(self, point)
+    }
+    fn trace_f_jac(&self, point: &[f64], seeding: Seeding) -> Result<Graph, TraceError> {
+        derive::trace_f_jac(self, point, seeding)
+    }
+}
+
+/// Configures and runs code generation.
+pub struct Builder<'a> {
+    models: Vec<Box<dyn Queued + 'a>>,
+    out_dir: Option<PathBuf>,
+    integrator: Integrator,
+    substeps: usize,
+    split: usize,
+    seeding: Seeding,
+    refresh_hint: Option<String>,
+}
+
+impl Default for Builder<'_> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// One generated file, before it is written.
+#[derive(Debug, Clone)]
+pub struct Generated {
+    pub file: String,
+    pub contents: String,
+    pub report: ModelReport,
+}
+
+impl<'a> Builder<'a> {
+    /// No models; output to `OUT_DIR`; RK4 with one sub-step; split at [`DEFAULT_SPLIT`] statements.
+    pub fn new() -> Self {
+        Builder {
+            models: Vec::new(),
+            out_dir: None,
+            integrator: Integrator::Rk4,
+            substeps: 1,
+            split: DEFAULT_SPLIT,
+            seeding: Seeding::Chunks8,
+            refresh_hint: None,
+        }
+    }
+
+    /// Adds a model; its `name()` names the file, the module and the model type.
+    pub fn model(mut self, model: impl GenericModel + 'a) -> Self {
+        self.models.push(Box::new(model));
+        self
+    }
+
+    /// Where the files go (default: the `OUT_DIR` of the running build script). Created if missing.
+    pub fn out_dir(mut self, dir: impl AsRef<Path>) -> Self {
+        self.out_dir = Some(dir.as_ref().to_path_buf());
+        self
+    }
+
+    /// Default scheme of the generated `discrete(dt)`.
+    pub fn integrator(mut self, integrator: Integrator) -> Self {
+        self.integrator = integrator;
+        self
+    }
+
+    /// Default sub-steps per control interval of the generated `discrete(dt)` (at least 1).
+    pub fn substeps(mut self, substeps: usize) -> Self {
+        self.substeps = substeps;
+        self
+    }
+
+    /// Largest number of statements in one emitted function (at least 1).
+    pub fn split(mut self, statements: usize) -> Self {
+        self.split = statements;
+        self
+    }
+
+    /// How the Jacobian directions are traced (the generated code is equivalent either way).
+    pub fn seeding(mut self, seeding: Seeding) -> Self {
+        self.seeding = seeding;
+        self
+    }
+
+    /// A command printed in each file's header that regenerates it.
+    pub fn refresh_hint(mut self, command: impl Into<String>) -> Self {
+        self.refresh_hint = Some(command.into());
+        self
+    }
+
+    /// Generates every model without writing anything.
+    pub fn render(&self) -> Result<Vec<Generated>, BuildError> {
+        if self.models.is_empty() {
+            return Err(BuildError::NoModels);
+        }
+        if self.substeps == 0 {
+            return Err(BuildError::Option("substeps must be at least 1".into()));
+        }
+        if self.split == 0 {
+            return Err(BuildError::Option(
+                "split must be at least 1 statement".into(),
+            ));
+        }
+        let mut names: Vec<String> = Vec::new();
+        let mut out = Vec::new();
+        for m in &self.models {
+            let name = m.name();
+            if !emit::valid_module_name(&name) {
+                return Err(BuildError::InvalidName { name });
+            }
+            if names.contains(&name) {
+                return Err(BuildError::DuplicateName { name });
+            }
+            names.push(name.clone());
+            out.push(self.render_one(m.as_ref(), &name)?);
+        }
+        Ok(out)
+    }
+
+    /// Generates every model into the output directory and returns the reports. A file whose
+    /// contents are unchanged is not rewritten (so that its timestamp does not trigger rebuilds).
+    pub fn generate(&self) -> Result<Vec<ModelReport>, BuildError> {
+        let dir = match &self.out_dir {
+            Some(d) => d.clone(),
+            None => std::env::var_os("OUT_DIR")
+                .map(PathBuf::from)
+                .ok_or(BuildError::NoOutDir)?,
+        };
+        let generated = self.render()?;
+        std::fs::create_dir_all(&dir).map_err(|source| BuildError::OutDir {
+            path: dir.clone(),
+            source,
+        })?;
+        let mut reports = Vec::with_capacity(generated.len());
+        for g in generated {
+            let path = dir.join(&g.file);
+            let same = std::fs::read(&path).is_ok_and(|old| old == g.contents.as_bytes());
+            if !same {
+                std::fs::write(&path, &g.contents).map_err(|source| BuildError::OutDir {
+                    path: path.clone(),
+                    source,
+                })?;
+            }
+            log::info!(
+                "generated {} ({} ops in f_jac, {} lines) in {:.3} s",
+                path.display(),
+                g.report.ops_f_jac,
+                g.report.lines,
+                g.report.generation_seconds
+            );
+            reports.push(g.report);
+        }
+        Ok(reports)
+    }
+
+    fn render_one(&self, m: &dyn Queued, name: &str) -> Result<Generated, BuildError> {
+        let start = Instant::now();
+        let (nx, nu) = (m.nx(), m.nu());
+        let dims = |detail: String| BuildError::Dimensions {
+            model: name.to_string(),
+            detail,
+        };
+        if nx == 0 {
+            return Err(dims("a model needs at least one state (nx = 0)".into()));
+        }
+        let point = m.trace_point();
+        if point.len() != nx + nu {
+            return Err(dims(format!(
+                "trace_point() has {} entries, nx + nu = {}",
+                point.len(),
+                nx + nu
+            )));
+        }
+        let traced = |f: &dyn Fn() -> Result<Graph, TraceError>| -> Result<Graph, BuildError> {
+            match catch_unwind(AssertUnwindSafe(f)) {
+                Ok(Ok(g)) => Ok(g),
+                Ok(Err(TraceError::NanConstant)) => Err(BuildError::NanConstant {
+                    model: name.to_string(),
+                }),
+                Ok(Err(source)) => Err(BuildError::Trace {
+                    model: name.to_string(),
+                    source,
+                }),
+                Err(panic) => Err(BuildError::Panicked {
+                    model: name.to_string(),
+                    message: panic
+                        .downcast_ref::<String>()
+                        .cloned()
+                        .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                        .unwrap_or_default(),
+                }),
+            }
+        };
+        let layout = Layout { nx, nu };
+        let f_graph = traced(&|| m.trace_f(&point))?;
+        let full = traced(&|| m.trace_f_jac(&point, self.seeding))?;
+        if full.outputs().len() != layout.len() || f_graph.outputs().len() != nx {
+            return Err(dims(format!(
+                "eval produced {} outputs, expected {}",
+                full.outputs().len(),
+                layout.len()
+            )));
+        }
+        if !(0..nx).any(|i| f_graph.output_depends_on_input(i)) {
+            return Err(BuildError::Independent {
+                model: name.to_string(),
+            });
+        }
+        let all: Vec<usize> = (0..layout.len()).collect();
+        let f_jac = full.pruned(&all);
+        let f_only = f_graph.pruned(&(0..nx).collect::<Vec<_>>());
+        let jac_idx: Vec<usize> = layout.a().chain(layout.b()).collect();
+        let jac_only = full.pruned(&jac_idx);
+        let separate_jac = jac_only.op_count() * 10 <= f_jac.op_count() * 9;
+        let nnz = |range: std::ops::Range<usize>| {
+            range
+                .filter(|&k| !matches!(full.outputs()[k], Operand::Const(c) if c == 0.0))
+                .count()
+        };
+        let (nnz_a, nnz_b) = (nnz(layout.a()), nnz(layout.b()));
+
+        let (f_items, _) = emit::function(
+            "f",
+            " x' = f(x, u).",
+            &f_only,
+            layout,
+            &[Block::F],
+            self.split,
+        );
+        let (f_jac_items, f_jac_stats) = emit::function(
+            "f_jac",
+            " f(x, u) with A_c = df/dx and B_c = df/du (column-major: `a[j][i]` = df_i/dx_j).",
+            &f_jac,
+            layout,
+            &[Block::F, Block::A, Block::B],
+            self.split,
+        );
+        let nxl = Literal::usize_unsuffixed(nx);
+        let nul = Literal::usize_unsuffixed(nu);
+        let jac_doc = " A_c = df/dx and B_c = df/du (column-major: `a[j][i]` = df_i/dx_j).";
+        let (jac_items, jac_stats): (_, Option<FunctionStats>) = if separate_jac {
+            let (items, stats) = emit::function(
+                "jac",
+                jac_doc,
+                &jac_only,
+                layout,
+                &[Block::A, Block::B],
+                self.split,
+            );
+            (items, Some(stats))
+        } else {
+            let doc = format!("{jac_doc} Calls `f_jac`, whose work it shares almost entirely.");
+            (
+                quote! {
+                    #[doc = #doc]
+                    pub fn jac(x: &[f64; #nxl], u: &[f64; #nul], a: &mut [[f64; #nxl]; #nxl], b: &mut [[f64; #nxl]; #nul]) {
+                        let mut xdot = [0.0; #nxl];
+                        f_jac(x, u, &mut xdot, a, b);
+                    }
+                },
+                None,
+            )
+        };
+
+        let ty = format_ident!("{}Model", emit::camel(name));
+        let scheme = match self.integrator {
+            Integrator::Euler => quote!(::gnms_solver::Scheme::Euler),
+            Integrator::Rk4 => quote!(::gnms_solver::Scheme::Rk4),
+        };
+        let substeps = Literal::usize_unsuffixed(self.substeps);
+        let ty_doc = format!(
+            " The generated `{name}` model as the solver sees it: `f` and `f_jac` on nalgebra vectors, \
+             writing the Jacobians straight into the caller's matrices."
+        );
+        let name_lit = name.to_string();
+        let items = quote! {
+            /// Model name.
+            pub const NAME: &str = #name_lit;
+            /// Number of states.
+            pub const NX: usize = #nxl;
+            /// Number of controls.
+            pub const NU: usize = #nul;
+            /// Scheme of [`discrete`] (set by the Builder).
+            pub const SCHEME: ::gnms_solver::Scheme = #scheme;
+            /// Sub-steps per control interval of [`discrete`] (set by the Builder).
+            pub const SUBSTEPS: usize = #substeps;
+
+            #f_items
+            #jac_items
+            #f_jac_items
+
+            #[doc = #ty_doc]
+            #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+            pub struct #ty;
+
+            impl ::gnms_solver::ContinuousModel<#nxl, #nul> for #ty {
+                fn f(&self, x: &::nalgebra::SVector<f64, #nxl>, u: &::nalgebra::SVector<f64, #nul>) -> ::nalgebra::SVector<f64, #nxl> {
+                    let mut xdot = ::nalgebra::SVector::<f64, #nxl>::zeros();
+                    f(&x.data.0[0], &u.data.0[0], &mut xdot.data.0[0]);
+                    xdot
+                }
+
+                fn f_jac(
+                    &self,
+                    x: &::nalgebra::SVector<f64, #nxl>,
+                    u: &::nalgebra::SVector<f64, #nul>,
+                    a_c: &mut ::nalgebra::SMatrix<f64, #nxl, #nxl>,
+                    b_c: &mut ::nalgebra::SMatrix<f64, #nxl, #nul>,
+                ) -> ::nalgebra::SVector<f64, #nxl> {
+                    let mut xdot = ::nalgebra::SVector::<f64, #nxl>::zeros();
+                    f_jac(&x.data.0[0], &u.data.0[0], &mut xdot.data.0[0], &mut a_c.data.0, &mut b_c.data.0);
+                    xdot
+                }
+            }
+
+            /// The discrete model over control intervals of length `dt`: [`SUBSTEPS`] steps of [`SCHEME`]
+            /// with the exact sensitivities of the discrete map (the solver's integrator).
+            pub fn discrete(dt: f64) -> Result<::gnms_solver::Integrated<#ty>, ::gnms_solver::IntegratorError> {
+                ::gnms_solver::Integrated::new(
+                    #ty,
+                    ::gnms_solver::IntegratorSettings {
+                        scheme: SCHEME,
+                        substeps: SUBSTEPS,
+                        dt,
+                        sensitivity: ::gnms_solver::Sensitivity::Exact,
+                    },
+                )
+            }
+        };
+        let mut header = format!(
+            "// @generated by gnms-codegen from the generic model `{name}` ({nx} state(s), {nu} control(s)).\n\
+             // f: {} operations; f_jac: {} operations ({} recorded before simplification) in {} piece(s);\n\
+             // A_c has {nnz_a} of {} entries structurally non-zero, B_c {nnz_b} of {}.\n",
+            f_only.op_count(),
+            f_jac.op_count(),
+            full.recorded_ops(),
+            f_jac_stats.pieces,
+            nx * nx,
+            nx * nu,
+        );
+        match &self.refresh_hint {
+            Some(cmd) => header.push_str(&format!("// Do not edit; refresh with `{cmd}`.\n\n")),
+            None => header.push_str("// Do not edit.\n\n"),
+        }
+        let contents = emit::format_file(&header, items).map_err(|source| BuildError::Format {
+            model: name.to_string(),
+            source,
+        })?;
+        let report = ModelReport {
+            name: name.to_string(),
+            file: format!("{name}.rs"),
+            nx,
+            nu,
+            inputs: nx + nu,
+            outputs: layout.len(),
+            ops_recorded: full.recorded_ops(),
+            ops_f: f_only.op_count(),
+            ops_f_jac: f_jac.op_count(),
+            ops_jac: jac_stats.map(|s| s.statements),
+            nnz_a,
+            nnz_b,
+            pieces: f_jac_stats.pieces,
+            workspace: f_jac_stats.workspace,
+            frozen_comparisons: full.frozen_comparisons(),
+            lines: contents.lines().count(),
+            bytes: contents.len(),
+            generation_seconds: start.elapsed().as_secs_f64(),
+        };
+        if report.frozen_comparisons > 0 {
+            log::warn!(
+                "model {name}: {} comparisons on traced values were frozen at the trace point; \
+                 the generated code follows the branches taken there",
+                report.frozen_comparisons
+            );
+        }
+        Ok(Generated {
+            file: report.file.clone(),
+            contents,
+            report,
+        })
+    }
+}

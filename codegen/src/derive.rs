@@ -1,0 +1,163 @@
+//! Derivatives as expressions: the generic model run on num-dual duals whose inner scalar is the
+//! [`Tracer`], so that f and every column of A_c = df/dx, B_c = df/du land in one graph and share
+//! their common subexpressions (the primal values above all). Structural zeros never enter the
+//! graph: a seed that is a constant zero folds away at the first product.
+
+use crate::trace::{self, Graph, TraceError, Tracer};
+use crate::GenericModel;
+use nalgebra::{Const, U1};
+use num_dual::{Derivative, Dual, DualSVec};
+
+/// How the input directions are seeded.
+///
+/// Both give the same graph up to node order; they differ in tracing time (measured in the README:
+/// chunks trace the primal once per chunk instead of once per column).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Seeding {
+    /// One pass per input with a scalar `Dual<Tracer>`.
+    Columns,
+    /// One pass per chunk of 8 inputs with `DualSVec<Tracer, 8>`.
+    Chunks8,
+    /// One pass per chunk of 16 inputs with `DualSVec<Tracer, 16>`.
+    Chunks16,
+}
+
+/// Layout of the outputs of a model graph: f (nx), then A_c column-major (nx * nx), then B_c
+/// column-major (nx * nu).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layout {
+    pub nx: usize,
+    pub nu: usize,
+}
+
+impl Layout {
+    pub fn f(&self) -> std::ops::Range<usize> {
+        0..self.nx
+    }
+    pub fn a(&self) -> std::ops::Range<usize> {
+        self.nx..self.nx + self.nx * self.nx
+    }
+    pub fn b(&self) -> std::ops::Range<usize> {
+        let start = self.nx + self.nx * self.nx;
+        start..start + self.nx * self.nu
+    }
+    pub fn len(&self) -> usize {
+        self.nx * (1 + self.nx + self.nu)
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Traces f alone: outputs are f(x, u). `point` (length nx + nu) is where comparisons are frozen.
+pub fn trace_f<M: GenericModel>(model: &M, point: &[f64]) -> Result<Graph, TraceError> {
+    let (nx, nu) = (model.nx(), model.nu());
+    check_point(point, nx + nu)?;
+    trace::trace(point, true, |inputs| {
+        let mut xdot = vec![Tracer::constant(0.0); nx];
+        model.eval(&inputs[..nx], &inputs[nx..], &mut xdot);
+        xdot
+    })
+}
+
+/// Traces f and its Jacobians into one graph with the outputs of [`Layout`].
+pub fn trace_f_jac<M: GenericModel>(
+    model: &M,
+    point: &[f64],
+    seeding: Seeding,
+) -> Result<Graph, TraceError> {
+    let (nx, nu) = (model.nx(), model.nu());
+    check_point(point, nx + nu)?;
+    trace::trace(point, true, |inputs| match seeding {
+        Seeding::Columns => columns(model, inputs),
+        Seeding::Chunks8 => chunks::<8, M>(model, inputs),
+        Seeding::Chunks16 => chunks::<16, M>(model, inputs),
+    })
+}
+
+fn check_point(point: &[f64], n: usize) -> Result<(), TraceError> {
+    if point.len() != n {
+        return Err(TraceError::InputCount {
+            expected: n,
+            got: point.len(),
+        });
+    }
+    Ok(())
+}
+
+/// Outputs in [`Layout`] order from f and the column `jac[j]` = d f / d input_j.
+fn assemble(nx: usize, f: Vec<Tracer>, jac: Vec<Vec<Tracer>>) -> Vec<Tracer> {
+    let mut out = f;
+    out.reserve(nx * jac.len());
+    for col in jac {
+        out.extend(col);
+    }
+    out
+}
+
+fn columns<M: GenericModel>(model: &M, inputs: &[Tracer]) -> Vec<Tracer> {
+    let (nx, n) = (model.nx(), inputs.len());
+    let mut f = vec![Tracer::constant(0.0); nx];
+    let mut jac = Vec::with_capacity(n);
+    for j in 0..n {
+        let duals: Vec<Dual<Tracer>> = inputs
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| {
+                let eps = if i == j { 1.0 } else { 0.0 };
+                Dual::new(t, Tracer::constant(eps))
+            })
+            .collect();
+        let mut xdot = vec![Dual::new(Tracer::constant(0.0), Tracer::constant(0.0)); nx];
+        model.eval(&duals[..nx], &duals[nx..], &mut xdot);
+        if j == 0 {
+            f = xdot.iter().map(|d| d.re).collect();
+        }
+        jac.push(xdot.iter().map(|d| d.eps).collect());
+    }
+    if n == 0 {
+        let mut xdot = vec![Tracer::constant(0.0); nx];
+        model.eval(&inputs[..nx], &inputs[nx..], &mut xdot);
+        f = xdot;
+    }
+    assemble(nx, f, jac)
+}
+
+fn chunks<const W: usize, M: GenericModel>(model: &M, inputs: &[Tracer]) -> Vec<Tracer> {
+    let (nx, n) = (model.nx(), inputs.len());
+    let mut f = vec![Tracer::constant(0.0); nx];
+    let mut jac = Vec::with_capacity(n);
+    let mut start = 0;
+    while start < n.max(1) {
+        let width = W.min(n.saturating_sub(start));
+        let duals: Vec<DualSVec<Tracer, W>> = inputs
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| {
+                let eps = if (start..start + width).contains(&i) {
+                    Derivative::derivative_generic(Const::<W>, U1, i - start)
+                } else {
+                    Derivative::none()
+                };
+                DualSVec::new(t, eps)
+            })
+            .collect();
+        let mut xdot = vec![DualSVec::<Tracer, W>::from_re(Tracer::constant(0.0)); nx];
+        model.eval(&duals[..nx], &duals[nx..], &mut xdot);
+        if start == 0 {
+            f = xdot.iter().map(|d| d.re).collect();
+        }
+        for k in 0..width {
+            jac.push(
+                xdot.iter()
+                    .map(|d| match &d.eps.0 {
+                        Some(m) => m[k],
+                        None => Tracer::constant(0.0),
+                    })
+                    .collect(),
+            );
+        }
+        start += W;
+    }
+    assemble(nx, f, jac)
+}
