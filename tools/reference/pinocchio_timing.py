@@ -71,7 +71,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--urdf", default=os.path.join(REPO, "models", "hyq.urdf"))
     ap.add_argument("--inner", type=int, default=20000)
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--json", default=None, help="also write the results to this file")
     args = ap.parse_args()
 
@@ -99,6 +99,7 @@ def main():
                "pinocchio_version": pin.__version__,
                "cpu": cpu_model(),
                "threads": "one (Python loop; set OMP_NUM_THREADS=1 and pin with taskset)",
+               "load_average_1min_before": round(os.getloadavg()[0], 2),
                "inner_calls": args.inner, "repeats": args.repeats,
                "statistic": "median over repeats of the mean time per call; min in *_min",
                "times": {}}
