@@ -2,6 +2,8 @@
 
 use clap::{Parser, Subcommand};
 
+mod dynamics;
+
 /// Gauss-Newton shooting methods for robot optimal control.
 #[derive(Parser)]
 #[command(name = "gnms", version, about)]
@@ -11,11 +13,16 @@ pub struct Cli {
 }
 
 #[derive(Subcommand)]
-pub enum Command {}
+pub enum Command {
+    /// Rigid-body dynamics (ABA, CRBA, RNEA) of a URDF or model file for states in a JSON file.
+    Dynamics(dynamics::DynamicsArgs),
+}
 
 /// Errors of the command line: the library's typed errors, plus I/O and JSON.
 pub type CliResult = Result<(), Box<dyn std::error::Error>>;
 
 pub fn run(cli: Cli) -> CliResult {
-    match cli.command {}
+    match cli.command {
+        Command::Dynamics(args) => dynamics::run(args),
+    }
 }

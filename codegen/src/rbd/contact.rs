@@ -60,6 +60,24 @@ pub struct ContactParams {
     pub smoothing: Smoothing,
 }
 
+impl ContactParams {
+    /// The `[contact]` section of a TOML file (a model file or a file holding only that section);
+    /// other sections are ignored. `None` when there is no such section.
+    pub fn from_toml_section(text: &str) -> Result<Option<Self>, RbdError> {
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| RbdError::Config(e.to_string()))?;
+        match table.get("contact") {
+            None => Ok(None),
+            Some(section) => section
+                .clone()
+                .try_into()
+                .map(Some)
+                .map_err(|e: toml::de::Error| RbdError::Config(format!("[contact]: {e}"))),
+        }
+    }
+}
+
 /// Contact parameters checked against a model: the frames resolved to frame indices.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ContactModel {
