@@ -8,7 +8,7 @@ fn main() {
     println!("cargo:rerun-if-changed=models");
     let models =
         PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_default()).join("models");
-    if let Err(e) = gnms_codegen::shipped::builder(&models).generate() {
+    if let Err(e) = gnms_codegen::shipped::generate(&models, None) {
         // A build script reports failure through a non-zero exit; cargo shows this message.
         eprintln!("gnms build.rs: code generation failed: {e}");
         std::process::exit(1);

@@ -1,6 +1,6 @@
 //! Emitted code for the shipped models, committed for reading and review.
 //!
-//! Each module is one file written by `gnms_codegen::shipped::builder` (the root `build.rs` writes the
+//! Each module is one file written by `gnms_codegen::shipped::builders` (the root `build.rs` writes the
 //! same files into `OUT_DIR`, and the root test `generated_fresh` fails when this copy is stale). Do not
 //! edit the model files; refresh them with `cargo run -p gnms-codegen --release -- generated/src`.
 
@@ -9,3 +9,6 @@ pub mod scalar;
 
 /// A cart-pole (4 states: position, angle, their rates; 1 control: force on the cart).
 pub mod cartpole;
+
+/// The cart-pole emitted in pieces of 16 statements (tests compare it with [`cartpole`]).
+pub mod cartpole_split;

@@ -10,10 +10,7 @@ fn main() -> ExitCode {
         return ExitCode::FAILURE;
     };
     let models = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models");
-    match gnms_codegen::shipped::builder(&models)
-        .out_dir(&out)
-        .generate()
-    {
+    match gnms_codegen::shipped::generate(&models, Some(&out)) {
         Ok(reports) => {
             for r in reports {
                 match serde_json::to_string(&r) {

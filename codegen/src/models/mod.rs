@@ -2,9 +2,11 @@
 //! derivatives and the traced code all come from the same `eval`.
 
 mod cartpole;
+mod named;
 mod scalar;
 mod synthetic;
 
 pub use cartpole::CartPole;
+pub use named::Named;
 pub use scalar::ScalarSystem;
 pub use synthetic::Synthetic;

@@ -341,6 +341,8 @@ pub(crate) struct Recorder {
     /// `false` records every operation as its own node (no folding, no sharing): the reference the
     /// simplifications are tested against.
     pub(crate) simplify: bool,
+    /// Number of this trace (tracers carry it, so that a stale one is detected).
+    pub(crate) generation: u32,
     pub(crate) recorded_ops: usize,
     pub(crate) frozen_comparisons: usize,
     /// First problem met while tracing (reported when the trace closes).
@@ -348,12 +350,13 @@ pub(crate) struct Recorder {
 }
 
 impl Recorder {
-    pub(crate) fn new(n_inputs: usize, simplify: bool) -> Self {
+    pub(crate) fn new(n_inputs: usize, simplify: bool, generation: u32) -> Self {
         let mut r = Recorder {
             nodes: Vec::new(),
             lookup: HashMap::new(),
             inputs: Vec::with_capacity(n_inputs),
             simplify,
+            generation,
             recorded_ops: 0,
             frozen_comparisons: 0,
             error: None,

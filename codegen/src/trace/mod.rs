@@ -12,7 +12,8 @@
 //!   `x * 0`, `0 * x`, `0 / x` give `0`; `x * -1`, `x / -1`, `0 - x` give `-x`; `-(-x)` gives `x`;
 //!   `x.powi(0)`, `x.powf(0)` give 1 and `x.powi(1)`, `x.powf(1)` give `x`.
 //!   These are exact for finite `x` (up to the sign of a zero); like every AD code generator we take
-//!   `x * 0 = 0` also where `x` would be infinite or NaN, which is what makes structural zeros vanish;
+//!   `x * 0 = 0` also where `x` is (or would be) infinite or NaN, which is what makes structural zeros
+//!   vanish, even for constants: `0 * inf` folds to 0;
 //! - hash-consing: an operation identical to an earlier one (operands of `+` and `*` in canonical order)
 //!   is the earlier node (common subexpressions are shared);
 //! - dead-code removal ([`Graph::pruned`]) when the outputs are chosen.
@@ -107,22 +108,22 @@ pub fn trace(
     simplify: bool,
     f: impl FnOnce(&[Tracer]) -> Vec<Tracer>,
 ) -> Result<Graph, TraceError> {
-    let generation = GENERATION.with(|g| {
-        let next = g.get().wrapping_add(1).max(1);
-        g.set(next);
-        next
-    });
     let opened = RECORDER.with(|r| {
         let mut r = r.borrow_mut();
         if r.is_some() {
-            return false;
+            return None;
         }
-        *r = Some(Recorder::new(point.len(), simplify));
-        true
+        let generation = GENERATION.with(|g| {
+            let next = g.get().wrapping_add(1).max(1);
+            g.set(next);
+            next
+        });
+        *r = Some(Recorder::new(point.len(), simplify, generation));
+        Some(generation)
     });
-    if !opened {
+    let Some(generation) = opened else {
         return Err(TraceError::Nested);
-    }
+    };
     let guard = OpenTrace;
     let inputs: Vec<Tracer> = point
         .iter()
@@ -254,13 +255,13 @@ impl Recorder {
 /// Records `build(recorder, args)` for the tracers `args` and returns the tracer of the result, whose
 /// trace-point value is `val`. Operations on constants only never reach here (they are folded).
 fn record(val: f64, args: &[Tracer], build: impl FnOnce(&mut Recorder, &[Arg]) -> Out) -> Tracer {
-    let generation = GENERATION.with(|g| g.get());
     RECORDER.with(|r| {
         let mut r = r.borrow_mut();
         let Some(rec) = r.as_mut() else {
             // No trace is open: the tracer is only a number now.
             return Tracer::constant(val);
         };
+        let generation = rec.generation;
         rec.recorded_ops += 1;
         let mut resolved = [Arg::Const(0.0); 2];
         for (slot, t) in resolved.iter_mut().zip(args) {
@@ -307,6 +308,11 @@ impl Tracer {
     pub(crate) fn binary(self, op: Binary, other: Tracer) -> Tracer {
         let val = op.apply(self.val, other.val);
         if self.is_constant() && other.is_constant() {
+            // The `x * 0 = 0` rule holds for constants too, so that a zero seed times an infinite
+            // constant (an unlimited URDF joint, say) is a structural zero rather than a NaN.
+            if op == Binary::Mul && (self.val == 0.0 || other.val == 0.0) {
+                return Tracer::constant(0.0);
+            }
             return Tracer::constant(val);
         }
         record(val, &[self, other], |rec, args| {
