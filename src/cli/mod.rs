@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod dynamics;
+mod solve;
 
 /// Gauss-Newton shooting methods for robot optimal control.
 #[derive(Parser)]
@@ -16,6 +17,8 @@ pub struct Cli {
 pub enum Command {
     /// Rigid-body dynamics (ABA, CRBA, RNEA) of a URDF or model file for states in a JSON file.
     Dynamics(dynamics::DynamicsArgs),
+    /// Run algorithms of the Gauss-Newton shooting family on a model (the paper's 1-D example: `scalar`).
+    Solve(solve::SolveArgs),
 }
 
 /// Errors of the command line: the library's typed errors, plus I/O and JSON.
@@ -24,5 +27,6 @@ pub type CliResult = Result<(), Box<dyn std::error::Error>>;
 pub fn run(cli: Cli) -> CliResult {
     match cli.command {
         Command::Dynamics(args) => dynamics::run(args),
+        Command::Solve(args) => solve::run(args),
     }
 }

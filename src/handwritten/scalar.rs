@@ -4,7 +4,7 @@
 
 use gnms_solver::{
     ContinuousModel, InitialGuess, Integrated, IntegratorSettings, Problem, QuadraticTrackingCost,
-    SolverError,
+    Sensitivity, SolverError,
 };
 use nalgebra::{SMatrix, SVector};
 
@@ -51,9 +51,19 @@ pub const FEEDBACK_GAIN: f64 = -10.0;
 /// sensitivities.
 pub type ScalarProblem = Problem<Integrated<Scalar>, QuadraticTrackingCost<1, 1>, 1, 1>;
 
-/// The problem exactly as stated in the paper.
+/// The problem exactly as stated in the paper, with the exact sensitivities of the RK4 map.
 pub fn problem() -> Result<ScalarProblem, SolverError> {
-    let dynamics = Integrated::new(Scalar, IntegratorSettings::rk4(DT))?;
+    problem_with(Sensitivity::Exact)
+}
+
+/// The problem with a chosen sensitivity model: [`Sensitivity::ForwardEulerApprox`] is what the authors'
+/// toolbox uses by default (A = I + dt A_c, B = dt B_c), so it shows how the paper's rates come about.
+pub fn problem_with(sensitivity: Sensitivity) -> Result<ScalarProblem, SolverError> {
+    let settings = IntegratorSettings {
+        sensitivity,
+        ..IntegratorSettings::rk4(DT)
+    };
+    let dynamics = Integrated::new(Scalar, settings)?;
     let cost = QuadraticTrackingCost::time_invariant(
         STAGES,
         DT,

@@ -1,0 +1,484 @@
+//! `gnms solve`: run members of the Gauss-Newton shooting family on a model and report how they converge
+//! (a table on the terminal, optionally JSON and an SVG plot in the style of the paper's Fig. 2).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use clap::{Args, ValueEnum};
+use gnms::handwritten::scalar;
+use gnms::solver::{
+    IterationRecord, LineSearch, Sensitivity, Settings, SolveResult, Solver, Status, Variant,
+};
+use plotters::prelude::*;
+use serde::Serialize;
+
+use super::CliResult;
+
+/// Solve an optimal control problem with one or several algorithms of the family.
+///
+/// With several algorithms the JSON's top level is the run of the first one (the schema of a single run)
+/// and `runs` lists every run with the same schema.
+#[derive(Args)]
+pub struct SolveArgs {
+    /// The problem: `scalar` is the 1-D system of the paper's Sec. IV-A.
+    pub model: Model,
+    /// Comma-separated algorithms: ss | ilqr | gnms | gnms:M | ilqr-gnms:M.
+    #[arg(
+        long,
+        value_name = "LIST",
+        default_value = "ilqr,gnms,gnms:5,ilqr-gnms:5"
+    )]
+    pub algorithm: String,
+    #[arg(long, value_name = "K", default_value_t = 100)]
+    pub max_iterations: usize,
+    /// Take full Gauss-Newton steps instead of the merit line search.
+    #[arg(long)]
+    pub full_step: bool,
+    /// Worker threads of the solver (results do not depend on it).
+    #[arg(long, value_name = "T", default_value_t = 1)]
+    pub threads: usize,
+    /// Stopping test: relative cost change below this ...
+    #[arg(long, default_value_t = 1e-12)]
+    pub j_rel_min: f64,
+    /// ... and sum of defect 1-norms below this.
+    #[arg(long, default_value_t = 1e-10)]
+    pub d_max: f64,
+    /// Sensitivities of the discrete dynamics: exact (of the RK4 map) or the authors' toolbox default
+    /// A = I + dt A_c, B = dt B_c.
+    #[arg(long, value_enum, default_value_t = SensitivityArg::Exact)]
+    pub sensitivity: SensitivityArg,
+    /// Write the result as JSON to a file, or `-` for standard output (the table then goes to stderr).
+    #[arg(long, value_name = "PATH|-")]
+    pub json: Option<String>,
+    /// Write an SVG plot of the first iteration, the initial guess and the solution.
+    #[arg(long, value_name = "PATH.svg")]
+    pub plot: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Model {
+    Scalar,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum SensitivityArg {
+    Exact,
+    EulerApprox,
+}
+
+#[derive(Serialize)]
+struct AlgorithmJson {
+    name: String,
+    intervals: usize,
+    closed_loop: bool,
+}
+
+#[derive(Serialize)]
+struct IterationJson {
+    iteration: usize,
+    cost: f64,
+    defect_sum: f64,
+    du_norm: f64,
+    step: f64,
+    time_ms: f64,
+    merit: f64,
+    line_search_trials: usize,
+    times: gnms::solver::PhaseTimes,
+}
+
+#[derive(Serialize)]
+struct FinalJson {
+    cost: f64,
+    defect_sum: f64,
+    /// |d_n|_2 for n = 0..N-1.
+    defect_norms: Vec<f64>,
+    x: Vec<Vec<f64>>,
+    u: Vec<Vec<f64>>,
+}
+
+#[derive(Serialize)]
+struct RunJson {
+    model: &'static str,
+    algorithm: AlgorithmJson,
+    status: String,
+    converged: bool,
+    iterations: Vec<IterationJson>,
+    #[serde(rename = "final")]
+    final_: FinalJson,
+    contraction_rate: Option<f64>,
+    sensitivity: &'static str,
+    full_step: bool,
+    threads: usize,
+}
+
+#[derive(Serialize)]
+struct OutputJson<'a> {
+    #[serde(flatten)]
+    first: &'a RunJson,
+    runs: &'a [RunJson],
+}
+
+fn status_name(s: &Status) -> String {
+    match s {
+        Status::Converged => "converged".into(),
+        Status::MaxIterations => "max_iterations".into(),
+        Status::Diverged { iteration, stage } => {
+            format!("diverged (iteration {iteration}, stage {stage})")
+        }
+        Status::LineSearchFailed { iteration } => {
+            format!("line_search_failed (iteration {iteration})")
+        }
+    }
+}
+
+fn to_rows<const R: usize>(v: &[nalgebra::SVector<f64, R>]) -> Vec<Vec<f64>> {
+    v.iter().map(|x| x.iter().copied().collect()).collect()
+}
+
+fn run_json(args: &SolveArgs, variant: Variant, r: &SolveResult<1, 1>) -> RunJson {
+    let last = r.last();
+    RunJson {
+        model: "scalar",
+        algorithm: AlgorithmJson {
+            name: variant.to_string(),
+            intervals: r.intervals,
+            closed_loop: variant.closed_loop,
+        },
+        status: status_name(&r.status),
+        converged: r.converged(),
+        iterations: r
+            .iterations
+            .iter()
+            .map(|i: &IterationRecord| IterationJson {
+                iteration: i.iteration,
+                cost: i.cost,
+                defect_sum: i.defect_sum,
+                du_norm: i.du_norm,
+                step: i.step,
+                time_ms: i.time_ms,
+                merit: i.merit,
+                line_search_trials: i.line_search_trials,
+                times: i.times,
+            })
+            .collect(),
+        final_: FinalJson {
+            cost: last.cost,
+            defect_sum: last.defect_sum,
+            defect_norms: r.defects.iter().map(|d| d.norm()).collect(),
+            x: to_rows(&r.x),
+            u: to_rows(&r.u),
+        },
+        contraction_rate: r.contraction_rate(),
+        sensitivity: match args.sensitivity {
+            SensitivityArg::Exact => "exact",
+            SensitivityArg::EulerApprox => "euler_approx",
+        },
+        full_step: args.full_step,
+        threads: args.threads,
+    }
+}
+
+pub fn run(args: SolveArgs) -> CliResult {
+    let variants = args
+        .algorithm
+        .split(',')
+        .map(|s| s.parse::<Variant>())
+        .collect::<Result<Vec<_>, _>>()?;
+    if variants.is_empty() {
+        return Err("no algorithm given".into());
+    }
+    let Model::Scalar = args.model;
+    let sensitivity = match args.sensitivity {
+        SensitivityArg::Exact => Sensitivity::Exact,
+        SensitivityArg::EulerApprox => Sensitivity::ForwardEulerApprox,
+    };
+    let guess = scalar::initial_guess();
+    let mut results = Vec::new();
+    for &variant in &variants {
+        let settings = Settings {
+            variant,
+            max_iterations: args.max_iterations,
+            j_rel_min: args.j_rel_min,
+            d_max: args.d_max,
+            line_search: if args.full_step {
+                LineSearch::FullStep
+            } else {
+                LineSearch::default()
+            },
+            threads: args.threads,
+            store_iterates: args.plot.is_some(),
+            ..Settings::default()
+        };
+        let mut solver = Solver::new(scalar::problem_with(sensitivity)?, settings)?;
+        results.push(solver.solve(&guess)?);
+    }
+
+    // The table goes to stdout unless stdout carries the JSON.
+    let json_to_stdout = args.json.as_deref() == Some("-");
+    let mut table: Box<dyn Write> = if json_to_stdout {
+        Box::new(std::io::stderr())
+    } else {
+        Box::new(std::io::stdout())
+    };
+    write_table(&mut table, &variants, &results)?;
+
+    if let Some(path) = &args.json {
+        let runs: Vec<RunJson> = variants
+            .iter()
+            .zip(&results)
+            .map(|(&v, r)| run_json(&args, v, r))
+            .collect();
+        let out = OutputJson {
+            first: &runs[0],
+            runs: &runs,
+        };
+        let text = serde_json::to_string_pretty(&out)?;
+        if json_to_stdout {
+            println!("{text}");
+        } else {
+            std::fs::write(path, text + "\n").map_err(|e| format!("cannot write {path}: {e}"))?;
+        }
+    }
+    if let Some(path) = &args.plot {
+        plot(path, &variants, &results, &guess)?;
+    }
+    Ok(())
+}
+
+fn write_table(
+    w: &mut dyn Write,
+    variants: &[Variant],
+    results: &[SolveResult<1, 1>],
+) -> std::io::Result<()> {
+    for (v, r) in variants.iter().zip(results) {
+        writeln!(
+            w,
+            "{v} (M = {}, {} loop): {}",
+            r.intervals,
+            if v.closed_loop { "closed" } else { "open" },
+            status_name(&r.status)
+        )?;
+        writeln!(
+            w,
+            "{:>5} {:>22} {:>11} {:>11} {:>8} {:>9}",
+            "iter", "cost", "defect sum", "|du|", "step", "ms"
+        )?;
+        for i in &r.iterations {
+            writeln!(
+                w,
+                "{:>5} {:>22.15e} {:>11.3e} {:>11.3e} {:>8.4} {:>9.3}",
+                i.iteration, i.cost, i.defect_sum, i.du_norm, i.step, i.time_ms
+            )?;
+        }
+        writeln!(w)?;
+    }
+    writeln!(
+        w,
+        "{:<14} {:>6} {:>22} {:>11} {:>12} {:>10}",
+        "algorithm", "iters", "final cost", "defect sum", "contraction", "total ms"
+    )?;
+    for (v, r) in variants.iter().zip(results) {
+        let total: f64 = r.iterations.iter().map(|i| i.time_ms).sum();
+        let rate = r
+            .contraction_rate()
+            .map_or("-".to_string(), |c| format!("{c:.4}"));
+        writeln!(
+            w,
+            "{:<14} {:>6} {:>22.15e} {:>11.3e} {:>12} {:>10.3}",
+            v.to_string(),
+            r.iterations.len() - 1,
+            r.last().cost,
+            r.last().defect_sum,
+            rate,
+            total
+        )?;
+    }
+    Ok(())
+}
+
+const COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+type PlotResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Fig. 2 of the paper: state, control and defects after the first iteration of each variant, with the
+/// initial guess and the converged solution, plus the control update norms per iteration (log scale),
+/// whose slope is the contraction rate.
+fn plot(
+    path: &Path,
+    variants: &[Variant],
+    results: &[SolveResult<1, 1>],
+    guess: &gnms::solver::InitialGuess<1, 1>,
+) -> PlotResult {
+    let root = SVGBackend::new(path, (1200, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((2, 2));
+    let dt = scalar::DT;
+    let t_end = scalar::STAGES as f64 * dt;
+    let solution = &results[0];
+    let first = |r: &SolveResult<1, 1>| r.iterates.get(1).or(r.iterates.last()).cloned();
+
+    // Series as (label, color, points, dashed).
+    let range = |series: &[Vec<(f64, f64)>]| {
+        let (lo, hi) = series.iter().flatten().fold(
+            (f64::INFINITY, f64::NEG_INFINITY),
+            |(lo, hi), &(_, y)| {
+                if y.is_finite() {
+                    (lo.min(y), hi.max(y))
+                } else {
+                    (lo, hi)
+                }
+            },
+        );
+        let pad = 0.05 * (hi - lo).max(1e-12);
+        (lo - pad)..(hi + pad)
+    };
+    for (panel, (title, which)) in
+        panels
+            .iter()
+            .zip([("state x", 0), ("control u", 1), ("defects d_n", 2)])
+    {
+        let mut series: Vec<(String, RGBColor, Vec<(f64, f64)>)> = Vec::new();
+        for (k, (v, r)) in variants.iter().zip(results).enumerate() {
+            if let Some(it) = first(r) {
+                let pts: Vec<(f64, f64)> = match which {
+                    0 => {
+                        it.x.iter()
+                            .enumerate()
+                            .map(|(n, x)| (n as f64 * dt, x[0]))
+                            .collect()
+                    }
+                    1 => {
+                        it.u.iter()
+                            .enumerate()
+                            .map(|(n, u)| (n as f64 * dt, u[0]))
+                            .collect()
+                    }
+                    _ => it
+                        .defects
+                        .iter()
+                        .enumerate()
+                        .map(|(n, d)| ((n + 1) as f64 * dt, d[0]))
+                        .collect(),
+                };
+                series.push((format!("{v}, iteration 1"), COLORS[k % COLORS.len()], pts));
+            }
+        }
+        if which < 2 {
+            let init: Vec<(f64, f64)> = if which == 0 {
+                guess
+                    .x
+                    .iter()
+                    .enumerate()
+                    .map(|(n, x)| (n as f64 * dt, x[0]))
+                    .collect()
+            } else {
+                guess
+                    .u
+                    .iter()
+                    .enumerate()
+                    .map(|(n, u)| (n as f64 * dt, u[0]))
+                    .collect()
+            };
+            let sol: Vec<(f64, f64)> = if which == 0 {
+                solution
+                    .x
+                    .iter()
+                    .enumerate()
+                    .map(|(n, x)| (n as f64 * dt, x[0]))
+                    .collect()
+            } else {
+                solution
+                    .u
+                    .iter()
+                    .enumerate()
+                    .map(|(n, u)| (n as f64 * dt, u[0]))
+                    .collect()
+            };
+            series.push(("initial guess".into(), RGBColor(120, 120, 120), init));
+            series.push(("converged solution".into(), BLACK, sol));
+        }
+        let pts: Vec<Vec<(f64, f64)>> = series.iter().map(|s| s.2.clone()).collect();
+        let mut chart = ChartBuilder::on(panel)
+            .caption(title, ("sans-serif", 20))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_end, range(&pts))?;
+        chart.configure_mesh().x_desc("t [s]").draw()?;
+        for (label, color, p) in series {
+            let c = color;
+            let finite: Vec<(f64, f64)> = p.into_iter().filter(|(_, y)| y.is_finite()).collect();
+            chart
+                .draw_series(LineSeries::new(finite, c.stroke_width(2)))?
+                .label(label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
+    }
+
+    // Control update norms.
+    let k_max = results
+        .iter()
+        .map(|r| r.iterations.len())
+        .max()
+        .unwrap_or(1) as f64;
+    let du: Vec<Vec<(f64, f64)>> = results
+        .iter()
+        .map(|r| {
+            r.iterations
+                .iter()
+                .filter(|i| i.du_norm > 0.0)
+                .map(|i| (i.iteration as f64, i.du_norm))
+                .collect()
+        })
+        .collect();
+    let (lo, hi) = du
+        .iter()
+        .flatten()
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &(_, y)| {
+            (lo.min(y), hi.max(y))
+        });
+    let (lo, hi) = if lo.is_finite() && hi > 0.0 {
+        (lo * 0.5, hi * 2.0)
+    } else {
+        (1e-12, 1.0)
+    };
+    let mut chart = ChartBuilder::on(&panels[3])
+        .caption("control update |U[k] - U[k-1]|", ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..k_max, (lo..hi).log_scale())?;
+    chart.configure_mesh().x_desc("iteration k").draw()?;
+    for (k, (v, pts)) in variants.iter().zip(du).enumerate() {
+        let c = COLORS[k % COLORS.len()];
+        let rate = results[k]
+            .contraction_rate()
+            .map_or(String::new(), |r| format!(" (C = {r:.3})"));
+        chart
+            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))?
+            .label(format!("{v}{rate}"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
