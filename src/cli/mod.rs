@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod check_derivatives;
 mod dynamics;
 mod solve;
 
@@ -15,6 +16,9 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 pub enum Command {
+    /// Checks a shipped model's generated f, A_c, B_c and discrete A_n, B_n against f64, num-dual and
+    /// central differences at seeded random points.
+    CheckDerivatives(check_derivatives::CheckDerivativesArgs),
     /// Rigid-body dynamics (ABA, CRBA, RNEA) of a URDF or model file for states in a JSON file.
     Dynamics(dynamics::DynamicsArgs),
     /// Run algorithms of the Gauss-Newton shooting family on a model (the paper's 1-D example: `scalar`).
@@ -26,6 +30,7 @@ pub type CliResult = Result<(), Box<dyn std::error::Error>>;
 
 pub fn run(cli: Cli) -> CliResult {
     match cli.command {
+        Command::CheckDerivatives(args) => check_derivatives::run(args),
         Command::Dynamics(args) => dynamics::run(args),
         Command::Solve(args) => solve::run(args),
     }
