@@ -28,8 +28,9 @@ pub enum LineSearch {
     FullStep,
     /// Backtracking on the merit J + mu * sum_n |d_n|_1: alpha = 1, contraction, contraction^2, ... until
     /// the Armijo condition merit(alpha) <= merit(0) + armijo * alpha * D holds, D being the directional
-    /// derivative of the merit along the LQ step (when D >= 0, plain decrease is required). A relative
-    /// slack of [`MERIT_ROUNDOFF`] absorbs round-off near convergence. Trials are sequential: the accepted
+    /// derivative of the merit along the LQ step (when D >= 0, plain decrease is required). The full step
+    /// is also accepted when it raises the merit by less than [`MERIT_ROUNDOFF`] (relative), so that
+    /// round-off does not reject Gauss-Newton steps at the solution. Trials are sequential: the accepted
     /// step is always the largest acceptable one.
     Backtracking {
         contraction: f64,
@@ -48,7 +49,7 @@ impl Default for LineSearch {
     }
 }
 
-/// Relative slack on the merit in the line-search acceptance test, so that steps whose merit change is
+/// Relative slack on the merit for accepting the full step, so that full steps whose merit change is
 /// below round-off are not rejected near the solution.
 pub const MERIT_ROUNDOFF: f64 = 1e-12;
 
@@ -72,7 +73,8 @@ pub struct Settings {
     pub max_iterations: usize,
     /// Stop when |J_k - J_{k-1}| / |J_k| < j_rel_min ...
     pub j_rel_min: f64,
-    /// ... and sum_n |d_n|_1 < d_max.
+    /// ... and sum_n |d_n|_1 < d_max (and the step was not cut by the line search: a small cost change
+    /// after a cut step is a stall, not convergence).
     pub d_max: f64,
     pub line_search: LineSearch,
     pub merit_weight: MeritWeight,
@@ -730,8 +732,10 @@ where
                 }
                 (Ok(cost), Some(c)) => {
                     let merit = cost + mu * l1_sum(&ws.d_trial);
-                    if merit <= merit0 + c * alpha * slope.min(0.0) + MERIT_ROUNDOFF * merit0.abs()
-                    {
+                    let armijo_ok = merit <= merit0 + c * alpha * slope.min(0.0);
+                    let roundoff_ok =
+                        alpha == 1.0 && merit <= merit0 + MERIT_ROUNDOFF * merit0.abs();
+                    if armijo_ok || roundoff_ok {
                         accepted = Some(cost);
                         break;
                     }
@@ -762,7 +766,8 @@ where
         } else {
             (cost - st.cost).abs()
         };
-        let done = rel < settings.j_rel_min && defect_sum < settings.d_max;
+        // A small cost change after a step cut by the line search is a stall, not convergence.
+        let done = rel < settings.j_rel_min && defect_sum < settings.d_max && alpha == 1.0;
         st = RunState {
             iteration: k,
             cost,
