@@ -451,3 +451,72 @@ fn dimension_mismatches_are_errors_not_panics() {
     let mut wrong = Data::<f64>::new(&other);
     assert!(crba(&model, &mut wrong, &vec![0.0; n]).is_err());
 }
+
+/// The state-layout inverse dynamics and mass matrix that RNEA-based derivatives build on:
+/// `ID(x, f_v(x, u)) = B u` and `ID(x, a) - ID(x, 0) = M a`, contact included.
+#[test]
+fn state_inverse_dynamics_inverts_f_and_is_affine_in_the_mass_matrix() {
+    for file in ["hyq.toml", "arm6.toml", "cartpole.toml"] {
+        let robot = Robot::from_toml_file(models_dir().join(file)).unwrap();
+        let (nx, nu) = (robot.nx(), robot.nu());
+        let nv = nx / 2;
+        let mut ws = robot.workspace::<f64>();
+        let mut rng = Lcg(6);
+        let mut x = rng.vec(nx, 0.5);
+        if robot.model.is_floating() {
+            x[5] = 0.55;
+        }
+        let u = rng.vec(nu, 10.0);
+        let mut xdot = vec![0.0; nx];
+        robot.eval_with(&mut ws, &x, &u, &mut xdot).unwrap();
+        let acc = xdot[nv..].to_vec();
+        let mut id = vec![0.0; nv];
+        robot
+            .inverse_dynamics_with(&mut ws, &x, &acc, &mut id)
+            .unwrap();
+        let mut bu = vec![0.0; nv];
+        for k in 0..nu {
+            bu[robot.control_index_in_state(k)] += u[k];
+        }
+        let mut m = vec![0.0; nv * nv];
+        robot.mass_matrix_with(&mut ws, &x, &mut m).unwrap();
+        let mut id0 = vec![0.0; nv];
+        robot
+            .inverse_dynamics_with(&mut ws, &x, &vec![0.0; nv], &mut id0)
+            .unwrap();
+        // Relative to the largest generalized force at play (deep feet push with kN).
+        let scale = id0.iter().chain(&bu).fold(1.0f64, |a, x| a.max(x.abs()));
+        let e = id
+            .iter()
+            .zip(&bu)
+            .fold(0.0f64, |a, (p, q)| a.max((p - q).abs()))
+            / scale;
+        assert!(
+            e < 1e-10,
+            "{file}: ID(x, f_v(x, u)) differs from B u by {e:e} of {scale}"
+        );
+        let a = rng.vec(nv, 1.0);
+        let mut ida = vec![0.0; nv];
+        robot
+            .inverse_dynamics_with(&mut ws, &x, &a, &mut ida)
+            .unwrap();
+        let lhs: Vec<f64> = (0..nv).map(|i| ida[i] - id0[i]).collect();
+        let ma: Vec<f64> = (0..nv)
+            .map(|i| (0..nv).map(|j| m[i * nv + j] * a[j]).sum())
+            .collect();
+        let e = lhs
+            .iter()
+            .zip(&ma)
+            .fold(0.0f64, |a, (p, q)| a.max((p - q).abs()))
+            / scale;
+        assert!(
+            e < 1e-10,
+            "{file}: ID(x, a) - ID(x, 0) differs from M a by {e:e} of {scale}"
+        );
+        for i in 0..nv {
+            for j in 0..nv {
+                assert!((m[i * nv + j] - m[j * nv + i]).abs() < 1e-12);
+            }
+        }
+    }
+}

@@ -211,28 +211,48 @@ impl Robot {
         self.state_joints.iter().map(|&k| names[k]).collect()
     }
 
-    /// `f(x, u)` without allocating, on a workspace from [`Robot::workspace`].
-    pub fn eval_with<T: Scalar>(
+    /// Index in Pinocchio's velocity vector of coordinate `i` of the state's velocity part
+    /// `nu = [omega_B, v_B, q_j' (state order)]` (fixed root: `[q_j']`).
+    pub fn velocity_index_in_pinocchio(&self, i: usize) -> usize {
+        if self.model.is_floating() {
+            match i {
+                0..=2 => i + 3,
+                3..=5 => i - 3,
+                _ => 6 + self.state_joints[i - 6],
+            }
+        } else {
+            self.state_joints[i]
+        }
+    }
+
+    /// Index in the state's velocity part of the generalized force that control `k` drives.
+    pub fn control_index_in_state(&self, k: usize) -> usize {
+        let j = self.actuated[k];
+        let slot = self.state_joints.iter().position(|&s| s == j).unwrap_or(0);
+        self.base_states() + slot
+    }
+
+    fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), RbdError> {
+        if expected == got {
+            Ok(())
+        } else {
+            Err(RbdError::Dimension {
+                what,
+                expected,
+                got,
+            })
+        }
+    }
+
+    /// Unpacks `x` into Pinocchio's joint positions and velocity, runs the kinematics and the
+    /// contact forces (into `ws.fext`, if `contact`); returns the root placement.
+    fn prepare<T: Scalar>(
         &self,
         ws: &mut RobotWorkspace<T>,
         x: &[T],
-        u: &[T],
-        xdot: &mut [T],
-    ) -> Result<(), RbdError> {
-        let (nx, nu) = (self.nx(), self.nu());
-        for (what, expected, got) in [
-            ("x", nx, x.len()),
-            ("u", nu, u.len()),
-            ("xdot", nx, xdot.len()),
-        ] {
-            if expected != got {
-                return Err(RbdError::Dimension {
-                    what,
-                    expected,
-                    got,
-                });
-            }
-        }
+        contact: bool,
+    ) -> Result<Transform<T>, RbdError> {
+        Self::check_len("x", self.nx(), x.len())?;
         let m = &self.model;
         let n = m.n_joints();
         let nb = self.base_states();
@@ -258,19 +278,37 @@ impl Robot {
             ws.v[3..6].copy_from_slice(&vel[0..3]);
         }
         kinematics(m, &mut ws.data, &root, &ws.qj, Some(&ws.v))?;
+        match &self.contact {
+            Some(cm) if contact => cm.body_forces(m, &ws.data, &mut ws.fext)?,
+            _ => ws.fext.iter_mut().for_each(|f| *f = Force::zero()),
+        }
+        Ok(root)
+    }
+
+    /// `f(x, u)` without allocating, on a workspace from [`Robot::workspace`].
+    pub fn eval_with<T: Scalar>(
+        &self,
+        ws: &mut RobotWorkspace<T>,
+        x: &[T],
+        u: &[T],
+        xdot: &mut [T],
+    ) -> Result<(), RbdError> {
+        Self::check_len("u", self.nu(), u.len())?;
+        Self::check_len("xdot", self.nx(), xdot.len())?;
+        let root = self.prepare(ws, x, true)?;
+        let m = &self.model;
+        let n = m.n_joints();
+        let nb = self.base_states();
+        let floating = m.is_floating();
+        let (pos, vel) = x.split_at(nb + n);
+        let vb = if floating { 6 } else { 0 };
         for t in ws.tau.iter_mut() {
             *t = zero();
         }
         for (i, &k) in self.actuated.iter().enumerate() {
             ws.tau[vb + k] = u[i];
         }
-        let fext = match &self.contact {
-            Some(cm) => {
-                cm.body_forces(m, &ws.data, &mut ws.fext)?;
-                Some(&ws.fext[..])
-            }
-            None => None,
-        };
+        let fext = self.contact.as_ref().map(|_| &ws.fext[..]);
         aba_from_kinematics(m, &mut ws.data, &ws.v, &ws.tau, fext)?;
         let ddq = &ws.data.ddq;
         let (dpos, dvel) = xdot.split_at_mut(nb + n);
@@ -280,12 +318,60 @@ impl Robot {
             dpos[..3].copy_from_slice(&rates);
             let pdot = mv3(&root.rot, &[vel[3], vel[4], vel[5]]);
             dpos[3..6].copy_from_slice(&pdot);
-            dvel[0..3].copy_from_slice(&ddq[3..6]);
-            dvel[3..6].copy_from_slice(&ddq[0..3]);
         }
-        for (s, &k) in self.state_joints.iter().enumerate() {
-            dpos[nb + s] = vel[nb + s];
-            dvel[nb + s] = ddq[vb + k];
+        dpos[nb..].copy_from_slice(&vel[nb..]);
+        for (i, d) in dvel.iter_mut().enumerate() {
+            *d = ddq[self.velocity_index_in_pinocchio(i)];
+        }
+        Ok(())
+    }
+
+    /// Inverse dynamics in the state's coordinates: the generalized force `ID(x, a) = M a + h(x)
+    /// - J^T F_contact(x)` that gives the velocity-part derivative `a` (`nv`, ordered like the
+    /// state's velocities `[omega_B, v_B, q_j']`), written to `out` in the same order (moment,
+    /// force, joint torques). Forward dynamics is `a = M^{-1} (B u - ID(x, 0))`, so
+    /// `da/dx = -M^{-1} dID/dx` at `a = f_v(x, u)` and `da/du = M^{-1} B` (Carpentier and Mansard
+    /// 2018), with `B` placing control `k` at [`Robot::control_index_in_state`].
+    pub fn inverse_dynamics_with<T: Scalar>(
+        &self,
+        ws: &mut RobotWorkspace<T>,
+        x: &[T],
+        a: &[T],
+        out: &mut [T],
+    ) -> Result<(), RbdError> {
+        let nv = self.model.nv();
+        Self::check_len("a", nv, a.len())?;
+        Self::check_len("out", nv, out.len())?;
+        self.prepare(ws, x, true)?;
+        // ws.tau serves as Pinocchio-ordered acceleration.
+        for (i, &ai) in a.iter().enumerate() {
+            ws.tau[self.velocity_index_in_pinocchio(i)] = ai;
+        }
+        let fext = self.contact.as_ref().map(|_| &ws.fext[..]);
+        super::algorithms::rnea_from_kinematics(&self.model, &mut ws.data, &ws.v, &ws.tau, fext)?;
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = ws.data.tau[self.velocity_index_in_pinocchio(i)];
+        }
+        Ok(())
+    }
+
+    /// The mass matrix in the state's velocity coordinates (`nv x nv`, row-major).
+    pub fn mass_matrix_with<T: Scalar>(
+        &self,
+        ws: &mut RobotWorkspace<T>,
+        x: &[T],
+        out: &mut [T],
+    ) -> Result<(), RbdError> {
+        let nv = self.model.nv();
+        Self::check_len("out", nv * nv, out.len())?;
+        self.prepare(ws, x, false)?;
+        super::algorithms::crba_from_kinematics(&self.model, &mut ws.data)?;
+        for i in 0..nv {
+            let pi = self.velocity_index_in_pinocchio(i);
+            for j in 0..nv {
+                out[i * nv + j] =
+                    ws.data.mass_matrix[pi * nv + self.velocity_index_in_pinocchio(j)];
+            }
         }
         Ok(())
     }
