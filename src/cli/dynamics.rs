@@ -6,10 +6,8 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 use gnms_codegen::rbd::{
-    aba_with_forces, crba, kinematics, rnea_with_forces, rotation_from_quaternion, ContactModel,
-    ContactParams, Data, Force, Model, RbdError, RobotConfig, Root, Transform,
+    evaluate_cases, ContactModel, ContactParams, DynamicsInput, Model, RobotConfig, Root,
 };
-use serde::{Deserialize, Serialize};
 
 use super::CliResult;
 
@@ -39,24 +37,6 @@ pub struct DynamicsArgs {
     /// Where to write the result (`-` or absent: standard output).
     #[arg(long, value_name = "PATH|-")]
     pub json: Option<String>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Input {
-    q: Vec<Vec<f64>>,
-    v: Vec<Vec<f64>>,
-    tau: Vec<Vec<f64>>,
-    #[serde(default)]
-    joint_names: Option<Vec<String>>,
-}
-
-#[derive(Serialize)]
-struct Output {
-    joint_names: Vec<String>,
-    ddq: Vec<Vec<f64>>,
-    mass_matrix: Vec<Vec<Vec<f64>>>,
-    rnea: Vec<Vec<f64>>,
 }
 
 fn read_model(args: &DynamicsArgs) -> Result<Model, Box<dyn std::error::Error>> {
@@ -111,43 +91,6 @@ fn read_contact(model: &Model, path: &Path) -> Result<ContactModel, Box<dyn std:
     Ok(ContactModel::new(model, params)?)
 }
 
-/// Maps between the caller's joint order and the model's: `perm[s]` is the model joint index of
-/// the caller's joint `s`.
-fn permutation(model: &Model, names: Option<&[String]>) -> Result<Vec<usize>, RbdError> {
-    match names {
-        None => Ok((0..model.n_joints()).collect()),
-        Some(names) => {
-            if names.len() != model.n_joints() {
-                return Err(RbdError::Dimension {
-                    what: "joint_names",
-                    expected: model.n_joints(),
-                    got: names.len(),
-                });
-            }
-            let mut seen = vec![false; model.n_joints()];
-            let mut perm = Vec::with_capacity(names.len());
-            for n in names {
-                let k = model.joint_index(n)?;
-                if seen[k] {
-                    return Err(RbdError::Config(format!("joint_names: '{n}' listed twice")));
-                }
-                seen[k] = true;
-                perm.push(k);
-            }
-            Ok(perm)
-        }
-    }
-}
-
-/// Index in the model's vector of the caller's coordinate `i` (base coordinates first, unchanged).
-fn model_index(perm: &[usize], base: usize, i: usize) -> usize {
-    if i < base {
-        i
-    } else {
-        base + perm[i - base]
-    }
-}
-
 pub fn run(args: DynamicsArgs) -> CliResult {
     let model = read_model(&args)?;
     let contact = match &args.contact {
@@ -156,95 +99,10 @@ pub fn run(args: DynamicsArgs) -> CliResult {
     };
     let text = std::fs::read_to_string(&args.input)
         .map_err(|e| format!("{}: {e}", args.input.display()))?;
-    let input: Input =
+    let input: DynamicsInput =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", args.input.display()))?;
-    let rows = input.q.len();
-    if input.v.len() != rows || input.tau.len() != rows {
-        return Err(format!(
-            "q, v and tau must have as many rows: {}, {}, {}",
-            rows,
-            input.v.len(),
-            input.tau.len()
-        )
-        .into());
-    }
-    let perm = permutation(&model, input.joint_names.as_deref())?;
-    let (nq, nv) = (model.nq(), model.nv());
-    let (qb, vb) = if model.is_floating() { (7, 6) } else { (0, 0) };
-    let names = model.joint_names();
-    let mut out = Output {
-        joint_names: perm.iter().map(|&k| names[k].to_string()).collect(),
-        ddq: Vec::with_capacity(rows),
-        mass_matrix: Vec::with_capacity(rows),
-        rnea: Vec::with_capacity(rows),
-    };
-    let mut data = Data::<f64>::new(&model);
-    let mut fext = vec![Force::zero(); model.bodies.len()];
-    let (mut q, mut v, mut tau) = (vec![0.0; nq], vec![0.0; nv], vec![0.0; nv]);
-    for r in 0..rows {
-        for (what, row, n) in [
-            ("q", &input.q[r], nq),
-            ("v", &input.v[r], nv),
-            ("tau", &input.tau[r], nv),
-        ] {
-            if row.len() != n {
-                let root = if model.is_floating() {
-                    "floating root: 7 + joints for q, 6 + joints for v and tau"
-                } else {
-                    "fixed root (--floating attaches a free flyer)"
-                };
-                return Err(format!(
-                    "{what}[{r}]: expected {n} values ({root}), got {}",
-                    row.len()
-                )
-                .into());
-            }
-            if let Some(i) = row.iter().position(|x| !x.is_finite()) {
-                return Err(format!("{what}[{r}][{i}] is not a finite number").into());
-            }
-        }
-        for i in 0..nq {
-            q[model_index(&perm, qb, i)] = input.q[r][i];
-        }
-        for i in 0..nv {
-            v[model_index(&perm, vb, i)] = input.v[r][i];
-            tau[model_index(&perm, vb, i)] = input.tau[r][i];
-        }
-        if model.is_floating() && q[3..7].iter().all(|&x| x == 0.0) {
-            return Err(format!("q[{r}]: the base quaternion is zero").into());
-        }
-        // Contact forces need the kinematics of (q, v) first.
-        let root = if model.is_floating() {
-            Transform {
-                rot: rotation_from_quaternion(q[3], q[4], q[5], q[6]),
-                pos: [q[0], q[1], q[2]],
-            }
-        } else {
-            Transform::identity()
-        };
-        kinematics(&model, &mut data, &root, &q[qb..], Some(&v))?;
-        match &contact {
-            Some(c) => c.body_forces(&model, &data, &mut fext)?,
-            None => fext.iter_mut().for_each(|f| *f = Force::zero()),
-        }
-        let ddq = aba_with_forces(&model, &mut data, &q, &v, &tau, &fext)?.to_vec();
-        let back = rnea_with_forces(&model, &mut data, &q, &v, &ddq, &fext)?.to_vec();
-        let m = crba(&model, &mut data, &q)?.to_vec();
-        let reorder =
-            |x: &[f64]| -> Vec<f64> { (0..nv).map(|i| x[model_index(&perm, vb, i)]).collect() };
-        out.ddq.push(reorder(&ddq));
-        out.rnea.push(reorder(&back));
-        out.mass_matrix.push(
-            (0..nv)
-                .map(|i| {
-                    let mi = model_index(&perm, vb, i);
-                    (0..nv)
-                        .map(|j| m[mi * nv + model_index(&perm, vb, j)])
-                        .collect()
-                })
-                .collect(),
-        );
-    }
+    let out = evaluate_cases(&model, contact.as_ref(), &input)
+        .map_err(|e| format!("{}: {e}", args.input.display()))?;
     let json = serde_json::to_string_pretty(&out)?;
     match args.json.as_deref() {
         None | Some("-") => println!("{json}"),

@@ -86,6 +86,7 @@
 //! `F_z += k max(z_offset - z, 0)` (written branch-free with `abs`).
 
 mod algorithms;
+mod batch;
 mod contact;
 mod linalg;
 mod model;
@@ -96,6 +97,7 @@ pub use algorithms::{
     aba, aba_from_kinematics, aba_with_forces, crba, crba_from_kinematics, forward_kinematics,
     kinematics, rnea, rnea_from_kinematics, rnea_with_forces, rotation_from_quaternion, Data,
 };
+pub use batch::{evaluate_cases, DynamicsInput, DynamicsOutput};
 pub use contact::{ContactModel, ContactParams, Smoothing};
 pub use linalg::{cholesky_in_place, cholesky_solve_in_place};
 pub use model::{Body, Frame, JointKind, Model, Root};
@@ -141,4 +143,7 @@ pub enum RbdError {
     },
     #[error("model file: {0}")]
     Config(String),
+    /// Bad input values (a row of `gnms dynamics`, a joint list), named in the message.
+    #[error("{0}")]
+    Input(String),
 }
