@@ -3,7 +3,7 @@
 //! size is printed (`cargo test -p gnms-codegen --test rbd_trace -- --nocapture`).
 
 use gnms_codegen::derive::trace_f;
-use gnms_codegen::rbd::Robot;
+use gnms_codegen::rbd::{Model, Robot, RobotConfig};
 use gnms_codegen::GenericModel;
 use std::path::PathBuf;
 
@@ -44,4 +44,53 @@ fn traced_robot_dynamics_equal_f64_dynamics_away_from_the_trace_point() {
             }
         }
     }
+}
+
+/// Rounding the quarter-turn rotations of HyQ's joint placements (cos(1.57079632679) = 5e-12)
+/// shrinks the traced f and moves the dynamics by far less than the 1e-9 agreement with Pinocchio.
+#[test]
+fn snapped_rotations_shrink_the_graph_and_keep_the_dynamics() {
+    let d = models_dir();
+    let text = std::fs::read_to_string(d.join("hyq.toml")).unwrap();
+    let cfg = RobotConfig::from_toml_str(&text).unwrap();
+    let exact = Model::from_urdf_file(d.join("hyq.urdf"), cfg.robot.root).unwrap();
+    let snapped = exact.clone().with_snapped_rotations(1e-9);
+    let (a, b) = (
+        Robot::from_config(exact, &cfg).unwrap(),
+        Robot::from_config(snapped, &cfg).unwrap(),
+    );
+    let ga = trace_f(&a, &a.trace_point()).unwrap();
+    let gb = trace_f(&b, &b.trace_point()).unwrap();
+    println!(
+        "hyq f: {} operations, {} with snapped rotations",
+        ga.op_count(),
+        gb.op_count()
+    );
+    assert!(gb.op_count() < ga.op_count());
+    let (nx, nu) = (a.nx(), a.nu());
+    let x: Vec<f64> = (0..nx).map(|i| 0.3 * (i as f64 * 0.61).sin()).collect();
+    let u: Vec<f64> = (0..nu).map(|i| 5.0 * (i as f64 * 0.3).cos()).collect();
+    let (mut fa, mut fb) = (vec![0.0; nx], vec![0.0; nx]);
+    a.eval(&x, &u, &mut fa);
+    b.eval(&x, &u, &mut fb);
+    let scale = fa.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    for i in 0..nx {
+        assert!(
+            (fa[i] - fb[i]).abs() < 1e-10 * scale,
+            "{i}: {} vs {}",
+            fa[i],
+            fb[i]
+        );
+    }
+    let with_key = format!(
+        "{}\n",
+        text.replace("[robot]", "[robot]\nsnap_rotations = 1e-9")
+    );
+    assert_eq!(
+        RobotConfig::from_toml_str(&with_key)
+            .unwrap()
+            .robot
+            .snap_rotations,
+        Some(1e-9)
+    );
 }

@@ -69,6 +69,7 @@
 //! root = "floating"            # "floating" | "fixed" (default "fixed")
 //! gravity = [0.0, 0.0, -9.81]  # default
 //! state_joint_order = [...]    # joint names, a permutation of all moving joints (default Pinocchio's)
+//! snap_rotations = 1e-9        # optional: round placement rotation entries near 0, ±1 (fewer ops)
 //! [actuation]
 //! joints = [...]               # joints driven by u, in u's order (default: all, in state order)
 //! [contact]                    # optional section

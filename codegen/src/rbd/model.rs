@@ -138,6 +138,25 @@ impl Model {
         self
     }
 
+    /// Rounds the entries of every joint placement rotation that lie within `tol` of 0 or ±1 to
+    /// exactly that value. URDFs write quarter turns as `1.57079632679`, whose cosine is 5e-12,
+    /// not 0: rounded, the rotations become signed permutations and the generated code loses the
+    /// products by them. The dynamics change by about `tol` relative (1e-9 keeps them far inside
+    /// the 1e-9 agreement with Pinocchio on `hyq.urdf`: the largest rounded entry there is 5e-12).
+    pub fn with_snapped_rotations(mut self, tol: f64) -> Self {
+        let snap = |x: &mut f64| {
+            for target in [0.0, 1.0, -1.0] {
+                if (*x - target).abs() <= tol {
+                    *x = target;
+                }
+            }
+        };
+        for b in &mut self.bodies {
+            b.placement.rot.iter_mut().flatten().for_each(snap);
+        }
+        self
+    }
+
     fn from_urdf_robot(robot: &urdf_rs::Robot, root: Root) -> Result<Self, RbdError> {
         let mut links: HashMap<&str, &urdf_rs::Link> = HashMap::new();
         for l in &robot.links {

@@ -32,6 +32,10 @@ pub struct RobotSection {
     /// Joint order in the state (a permutation of all moving joints); default Pinocchio's.
     #[serde(default)]
     pub state_joint_order: Option<Vec<String>>,
+    /// Round joint-placement rotation entries within this of 0 or ±1 (see
+    /// [`Model::with_snapped_rotations`]); absent: the URDF's values as they are.
+    #[serde(default)]
+    pub snap_rotations: Option<f64>,
 }
 
 /// `[actuation]` section.
@@ -133,6 +137,17 @@ impl Robot {
     /// Builds from a parsed model and the sections of a model file (its `urdf` and `root` are not
     /// re-read: `model` is used as given).
     pub fn from_config(model: Model, cfg: &RobotConfig) -> Result<Self, RbdError> {
+        let model = match cfg.robot.snap_rotations {
+            Some(tol) if tol.is_finite() && (0.0..0.1).contains(&tol) => {
+                model.with_snapped_rotations(tol)
+            }
+            Some(tol) => {
+                return Err(RbdError::Config(format!(
+                    "[robot] snap_rotations = {tol}: expected a small tolerance in [0, 0.1)"
+                )))
+            }
+            None => model,
+        };
         let model = match cfg.robot.gravity {
             Some(g) if g.iter().all(|x| x.is_finite()) => model.with_gravity(g),
             Some(_) => return Err(RbdError::Config("[robot] gravity must be finite".into())),
