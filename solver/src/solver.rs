@@ -78,7 +78,8 @@ pub struct Settings {
     pub d_max: f64,
     pub line_search: LineSearch,
     pub merit_weight: MeritWeight,
-    /// Worker threads of the solver's own pool (>= 1).
+    /// Worker threads of the solver's own pool (>= 1); with 1 no pool is built and all work runs on the
+    /// calling thread.
     pub threads: usize,
     /// Keep a copy of (x, u, d) after every iteration in [`SolveResult::iterates`] (for plots).
     pub store_iterates: bool,
@@ -300,7 +301,9 @@ pub struct Solver<D, C, const NX: usize, const NU: usize> {
     problem: Problem<D, C, NX, NU>,
     settings: Settings,
     partition: Partition,
-    pool: rayon::ThreadPool,
+    /// `None` for one thread: everything then runs on the caller's thread without rayon, whose wake-up
+    /// latency would dominate small problems. The per-stage work is the same either way.
+    pool: Option<rayon::ThreadPool>,
     ws: Workspace<NX, NU>,
     state: Option<RunState>,
 }
@@ -354,11 +357,16 @@ where
         }
         settings.validate()?;
         let partition = Partition::new(n, settings.variant.interval_count(n)?)?;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(settings.threads)
-            .stack_size(POOL_STACK_BYTES)
-            .build()
-            .map_err(|e| SolverError::ThreadPool(e.to_string()))?;
+        let pool = if settings.threads == 1 {
+            None
+        } else {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(settings.threads)
+                .stack_size(POOL_STACK_BYTES)
+                .build()
+                .map_err(|e| SolverError::ThreadPool(e.to_string()))?;
+            Some(pool)
+        };
         let ws = Workspace {
             x: vec![SVector::zeros(); n + 1],
             u: vec![SVector::zeros(); n],
@@ -493,7 +501,7 @@ where
         };
         let closed = guess.feedback.is_some();
         if let Some(stage) = rollout(
-            &self.pool,
+            self.pool.as_ref(),
             &self.partition,
             &self.problem.dynamics,
             closed.then_some(&policy),
@@ -507,7 +515,7 @@ where
             });
         }
         let cost = evaluate_cost(
-            &self.pool,
+            self.pool.as_ref(),
             &self.problem.cost,
             &ws.x_trial,
             &ws.u_trial,
@@ -566,20 +574,14 @@ where
             ws,
             ..
         } = self;
+        let pool = pool.as_ref();
 
         // Sensitivities, parallel over stages.
         let t = Instant::now();
         {
             let (x, u, dynamics) = (&ws.x, &ws.u, &problem.dynamics);
-            pool.install(|| {
-                ws.lq
-                    .a
-                    .par_iter_mut()
-                    .zip(ws.lq.b.par_iter_mut())
-                    .enumerate()
-                    .for_each(|(i, (a, b))| {
-                        dynamics.step_with_sensitivities(i, &x[i], &u[i], a, b);
-                    })
+            for_each_pair(pool, &mut ws.lq.a, &mut ws.lq.b, |i, a, b| {
+                dynamics.step_with_sensitivities(i, &x[i], &u[i], a, b);
             });
         }
         if let Some(stage) = (0..n).find(|&i| !all_finite(&ws.lq.a[i]) || !all_finite(&ws.lq.b[i]))
@@ -595,28 +597,21 @@ where
         let t = Instant::now();
         {
             let (x, u, cost) = (&ws.x, &ws.u, &problem.cost);
-            let bad = pool.install(|| {
-                ws.lq
-                    .stage
-                    .par_iter_mut()
-                    .enumerate()
-                    .filter_map(|(i, m)| {
-                        cost.stage_quadratic(i, &x[i], &u[i], m);
-                        let finite = m.q.is_finite()
-                            && all_finite(&m.q_x)
-                            && all_finite(&m.q_u)
-                            && all_finite(&m.hess_xx)
-                            && all_finite(&m.hess_uu)
-                            && all_finite(&m.hess_ux);
-                        if !finite {
-                            Some((i, false))
-                        } else if m.hess_uu.cholesky().is_none() {
-                            Some((i, true))
-                        } else {
-                            None
-                        }
-                    })
-                    .min()
+            let bad = min_over(pool, &mut ws.lq.stage, |i, m| {
+                cost.stage_quadratic(i, &x[i], &u[i], m);
+                let finite = m.q.is_finite()
+                    && all_finite(&m.q_x)
+                    && all_finite(&m.q_u)
+                    && all_finite(&m.hess_xx)
+                    && all_finite(&m.hess_uu)
+                    && all_finite(&m.hess_ux);
+                if !finite {
+                    Some((i, false))
+                } else if m.hess_uu.cholesky().is_none() {
+                    Some((i, true))
+                } else {
+                    None
+                }
             });
             match bad {
                 Some((stage, false)) => {
@@ -834,17 +829,15 @@ fn l1_sum<const NX: usize>(d: &[SVector<f64, NX>]) -> f64 {
 /// J = Phi(x_N) + sum_n L_n: stage costs in parallel into per-stage slots, summed sequentially.
 /// Err(stage) if a cost is not finite.
 fn evaluate_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
-    pool: &rayon::ThreadPool,
+    pool: Option<&rayon::ThreadPool>,
     cost: &C,
     x: &[SVector<f64, NX>],
     u: &[SVector<f64, NU>],
     slots: &mut [f64],
 ) -> Result<f64, usize> {
-    pool.install(|| {
-        slots
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(i, c)| *c = cost.stage(i, &x[i], &u[i]))
+    min_over(pool, slots, |i, c| {
+        *c = cost.stage(i, &x[i], &u[i]);
+        None::<usize>
     });
     let n = slots.len();
     let mut total = 0.0;
@@ -870,7 +863,7 @@ fn evaluate_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
 /// Returns the first stage (lowest index, so independent of scheduling) whose state or control is not
 /// finite, if any.
 fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
-    pool: &rayon::ThreadPool,
+    pool: Option<&rayon::ThreadPool>,
     p: &Partition,
     dynamics: &D,
     policy: Option<&Policy<'_, NX, NU>>,
@@ -909,32 +902,16 @@ fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
     };
     let split = p.short_count() * p.short_len();
     let (l, long) = (p.short_len(), p.short_len() + 1);
-    let blown = pool.install(|| {
-        let (x1, x2) = x[..n].split_at_mut(split);
-        let (u1, u2) = u.split_at_mut(split);
-        let (d1, d2) = d.split_at_mut(split);
-        let a = x1
-            .par_chunks_mut(l)
-            .zip(u1.par_chunks_mut(l))
-            .zip(d1.par_chunks_mut(l))
-            .enumerate()
-            .filter_map(|(i, ((xs, us), ds))| run(xs, us, ds, i * l))
-            .min();
-        let b = if x2.is_empty() {
-            None
-        } else {
-            x2.par_chunks_mut(long)
-                .zip(u2.par_chunks_mut(long))
-                .zip(d2.par_chunks_mut(long))
-                .enumerate()
-                .filter_map(|(i, ((xs, us), ds))| run(xs, us, ds, split + i * long))
-                .min()
-        };
-        match (a, b) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
-        }
-    });
+    let (x1, x2) = x[..n].split_at_mut(split);
+    let (u1, u2) = u.split_at_mut(split);
+    let (d1, d2) = d.split_at_mut(split);
+    let blown = match (
+        min_over_intervals(pool, x1, u1, d1, l, 0, &run),
+        min_over_intervals(pool, x2, u2, d2, long, split, &run),
+    ) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    };
     if blown.is_some() {
         return blown;
     }
@@ -946,4 +923,91 @@ fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
     x[n] = d[n - 1];
     d[n - 1].fill(0.0);
     None
+}
+
+/// Calls `f(n, &mut a[n], &mut b[n])` for every stage n, in the pool if there is one.
+fn for_each_pair<A: Send, B: Send>(
+    pool: Option<&rayon::ThreadPool>,
+    a: &mut [A],
+    b: &mut [B],
+    f: impl Fn(usize, &mut A, &mut B) + Sync + Send,
+) {
+    match pool {
+        Some(pool) => pool.install(|| {
+            a.par_iter_mut()
+                .zip(b.par_iter_mut())
+                .enumerate()
+                .for_each(|(i, (a, b))| f(i, a, b))
+        }),
+        None => a
+            .iter_mut()
+            .zip(b.iter_mut())
+            .enumerate()
+            .for_each(|(i, (a, b))| f(i, a, b)),
+    }
+}
+
+/// Calls `f(n, &mut items[n])` for every stage n, in the pool if there is one, and returns the least of
+/// the values it reports (the minimum does not depend on the order of evaluation).
+fn min_over<T: Send, K: Ord + Send>(
+    pool: Option<&rayon::ThreadPool>,
+    items: &mut [T],
+    f: impl Fn(usize, &mut T) -> Option<K> + Sync + Send,
+) -> Option<K> {
+    match pool {
+        Some(pool) => pool.install(|| {
+            items
+                .par_iter_mut()
+                .enumerate()
+                .filter_map(|(i, t)| f(i, t))
+                .min()
+        }),
+        None => items
+            .iter_mut()
+            .enumerate()
+            .filter_map(|(i, t)| f(i, t))
+            .min(),
+    }
+}
+
+type IntervalFn<'a, const NX: usize, const NU: usize> = dyn Fn(
+        &mut [SVector<f64, NX>],
+        &mut [SVector<f64, NU>],
+        &mut [SVector<f64, NX>],
+        usize,
+    ) -> Option<usize>
+    + Sync
+    + 'a;
+
+/// Runs `run` on consecutive intervals of length `len` of (x, u, d), the first starting at stage
+/// `offset`, one task per interval in the pool if there is one; the least stage reported.
+fn min_over_intervals<const NX: usize, const NU: usize>(
+    pool: Option<&rayon::ThreadPool>,
+    x: &mut [SVector<f64, NX>],
+    u: &mut [SVector<f64, NU>],
+    d: &mut [SVector<f64, NX>],
+    len: usize,
+    offset: usize,
+    run: &IntervalFn<'_, NX, NU>,
+) -> Option<usize> {
+    if x.is_empty() {
+        return None;
+    }
+    match pool {
+        Some(pool) => pool.install(|| {
+            x.par_chunks_mut(len)
+                .zip(u.par_chunks_mut(len))
+                .zip(d.par_chunks_mut(len))
+                .enumerate()
+                .filter_map(|(i, ((xs, us), ds))| run(xs, us, ds, offset + i * len))
+                .min()
+        }),
+        None => x
+            .chunks_mut(len)
+            .zip(u.chunks_mut(len))
+            .zip(d.chunks_mut(len))
+            .enumerate()
+            .filter_map(|(i, ((xs, us), ds))| run(xs, us, ds, offset + i * len))
+            .min(),
+    }
 }
