@@ -520,3 +520,33 @@ fn state_inverse_dynamics_inverts_f_and_is_affine_in_the_mass_matrix() {
         }
     }
 }
+
+/// Both factorisations solve `M x = b`; ABA's accelerations equal `M^{-1} (tau - h)`.
+#[test]
+fn ltl_and_cholesky_solve_the_mass_matrix_like_aba() {
+    use gnms_codegen::rbd::{cholesky_solve_in_place, ltl_in_place, ltl_solve_in_place};
+    let mut rng = Lcg(7);
+    for (name, model) in models() {
+        let nv = model.nv();
+        let mut data = Data::<f64>::new(&model);
+        let q = random_q(&model, &mut rng);
+        let v = rng.vec(nv, 1.0);
+        let tau = rng.vec(nv, 10.0);
+        let ddq = aba(&model, &mut data, &q, &v, &tau).unwrap().to_vec();
+        let h = rnea(&model, &mut data, &q, &v, &vec![0.0; nv])
+            .unwrap()
+            .to_vec();
+        let m = crba(&model, &mut data, &q).unwrap().to_vec();
+        let rhs: Vec<f64> = (0..nv).map(|i| tau[i] - h[i]).collect();
+        let (mut l1, mut l2) = (m.clone(), m.clone());
+        ltl_in_place(nv, &mut l1).unwrap();
+        cholesky_in_place(nv, &mut l2).unwrap();
+        let (mut x1, mut x2) = (rhs.clone(), rhs.clone());
+        ltl_solve_in_place(nv, &l1, &mut x1).unwrap();
+        cholesky_solve_in_place(nv, &l2, &mut x2).unwrap();
+        for (label, x) in [("LTL", &x1), ("Cholesky", &x2)] {
+            let e = max_rel_err(x, &ddq);
+            assert!(e < 1e-9, "{name}: {label} solve differs from ABA by {e:e}");
+        }
+    }
+}

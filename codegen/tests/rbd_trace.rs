@@ -94,3 +94,35 @@ fn snapped_rotations_shrink_the_graph_and_keep_the_dynamics() {
         Some(1e-9)
     );
 }
+
+/// Traced, the LTL factorisation of HyQ's mass matrix keeps its branch sparsity (no fill-in
+/// between legs), so it records fewer operations than a Cholesky factorisation in the same order.
+#[test]
+fn ltl_factorisation_keeps_the_branch_sparsity_when_traced() {
+    use gnms_codegen::rbd::{cholesky_in_place, crba, ltl_in_place, Data, Root};
+    use gnms_codegen::trace::{trace, Tracer};
+    let m = Model::from_urdf_file(models_dir().join("hyq.urdf"), Root::Floating).unwrap();
+    let nv = m.nv();
+    let mut q: Vec<f64> = (0..m.nq()).map(|i| 0.1 + 0.02 * i as f64).collect();
+    q[6] = 1.0;
+    let count = |ltl: bool| {
+        trace(&q, true, |inp| {
+            let mut data = Data::<Tracer>::new(&m);
+            let mut mm = crba(&m, &mut data, inp).unwrap().to_vec();
+            if ltl {
+                ltl_in_place(nv, &mut mm).unwrap();
+            } else {
+                cholesky_in_place(nv, &mut mm).unwrap();
+            }
+            (0..nv)
+                .flat_map(|i| (0..=i).map(move |j| (i, j)))
+                .map(|(i, j)| mm[i * nv + j])
+                .collect()
+        })
+        .unwrap()
+        .op_count()
+    };
+    let (ltl, chol) = (count(true), count(false));
+    println!("HyQ CRBA + factorisation: LTL {ltl} operations, Cholesky {chol}");
+    assert!(ltl < chol);
+}

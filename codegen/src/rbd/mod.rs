@@ -100,7 +100,7 @@ pub use algorithms::{
 };
 pub use batch::{evaluate_cases, DynamicsInput, DynamicsOutput};
 pub use contact::{ContactModel, ContactParams, Smoothing};
-pub use linalg::{cholesky_in_place, cholesky_solve_in_place};
+pub use linalg::{cholesky_in_place, cholesky_solve_in_place, ltl_in_place, ltl_solve_in_place};
 pub use model::{Body, Frame, JointKind, Model, Root};
 pub use robot::{
     euler_xyz_rates, quaternion_from_euler_xyz, rotation_from_euler_xyz, ActuationSection, Robot,
