@@ -550,3 +550,59 @@ fn ltl_and_cholesky_solve_the_mass_matrix_like_aba() {
         }
     }
 }
+
+/// f, A_c and B_c by the inverse-dynamics route equal f and the dual-number Jacobians pushed
+/// through ABA (which the test above checks against finite differences).
+#[test]
+fn rnea_route_jacobians_equal_duals_through_aba() {
+    for file in ["hyq.toml", "arm6.toml", "cartpole.toml"] {
+        let robot = Robot::from_toml_file(models_dir().join(file)).unwrap();
+        let (nx, nu) = (robot.nx(), robot.nu());
+        let mut rng = Lcg(8);
+        let mut x = rng.vec(nx, 0.4);
+        if robot.model.is_floating() {
+            x[5] = 0.57;
+        }
+        let u = rng.vec(nu, 10.0);
+        let mut jw = robot.jacobian_workspace::<f64>();
+        let (mut f, mut a, mut b) = (vec![0.0; nx], vec![0.0; nx * nx], vec![0.0; nx * nu]);
+        robot
+            .eval_jacobians_with(&mut jw, &x, &u, &mut f, &mut a, &mut b)
+            .unwrap();
+        let mut f0 = vec![0.0; nx];
+        robot.eval(&x, &u, &mut f0);
+        let scale = f0.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        for i in 0..nx {
+            assert!(
+                (f[i] - f0[i]).abs() < 1e-10 * scale,
+                "{file}: f[{i}] {} vs {}",
+                f[i],
+                f0[i]
+            );
+        }
+        for j in 0..nx + nu {
+            let xd: Vec<Dual64> = (0..nx)
+                .map(|i| Dual64::new(x[i], if i == j { 1.0 } else { 0.0 }))
+                .collect();
+            let ud: Vec<Dual64> = (0..nu)
+                .map(|k| Dual64::new(u[k], if nx + k == j { 1.0 } else { 0.0 }))
+                .collect();
+            let mut out = vec![Dual64::from(0.0); nx];
+            robot.eval(&xd, &ud, &mut out);
+            let col = if j < nx {
+                &a[j * nx..(j + 1) * nx]
+            } else {
+                &b[(j - nx) * nx..(j - nx + 1) * nx]
+            };
+            let cscale = out.iter().fold(1.0f64, |m, v| m.max(v.eps.abs()));
+            for i in 0..nx {
+                assert!(
+                    (col[i] - out[i].eps).abs() < 1e-8 * cscale,
+                    "{file}: d f[{i}] / d input {j}: {} vs duals through ABA {}",
+                    col[i],
+                    out[i].eps
+                );
+            }
+        }
+    }
+}

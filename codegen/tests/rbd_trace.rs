@@ -126,3 +126,57 @@ fn ltl_factorisation_keeps_the_branch_sparsity_when_traced() {
     println!("HyQ CRBA + factorisation: LTL {ltl} operations, Cholesky {chol}");
     assert!(ltl < chol);
 }
+
+/// The inverse-dynamics route traced whole: same values as on f64 away from the trace point, and
+/// its size next to duals pushed through ABA (printed with --nocapture).
+#[test]
+fn rnea_route_traces_and_is_smaller_than_duals_through_aba() {
+    use gnms_codegen::derive::{trace_f_jac, Seeding};
+    use gnms_codegen::trace::{trace, Tracer};
+    let d = models_dir();
+    let text = std::fs::read_to_string(d.join("hyq.toml")).unwrap();
+    let cfg = RobotConfig::from_toml_str(&text).unwrap();
+    let m = Model::from_urdf_file(d.join("hyq.urdf"), cfg.robot.root)
+        .unwrap()
+        .with_snapped_rotations(1e-9);
+    let robot = Robot::from_config(m, &cfg).unwrap();
+    let (nx, nu) = (robot.nx(), robot.nu());
+    let point = robot.trace_point();
+    let graph = trace(&point, true, |inp| {
+        let mut jw = robot.jacobian_workspace::<Tracer>();
+        let z = Tracer::constant(0.0);
+        let (mut f, mut a, mut b) = (vec![z; nx], vec![z; nx * nx], vec![z; nx * nu]);
+        robot
+            .eval_jacobians_with(&mut jw, &inp[..nx], &inp[nx..], &mut f, &mut a, &mut b)
+            .unwrap();
+        f.into_iter().chain(a).chain(b).collect()
+    })
+    .unwrap();
+    assert_eq!(graph.frozen_comparisons(), 0);
+    let aba_route = trace_f_jac(&robot, &point, Seeding::Chunks16).unwrap();
+    println!(
+        "HyQ f + A_c + B_c: {} operations by the RNEA route, {} by duals through ABA",
+        graph.op_count(),
+        aba_route.op_count()
+    );
+    assert!(graph.op_count() < aba_route.op_count());
+    let z: Vec<f64> = (0..nx + nu)
+        .map(|i| 0.3 * (i as f64 * 0.41).cos())
+        .collect();
+    let mut jw = robot.jacobian_workspace::<f64>();
+    let (mut f, mut a, mut b) = (vec![0.0; nx], vec![0.0; nx * nx], vec![0.0; nx * nu]);
+    robot
+        .eval_jacobians_with(&mut jw, &z[..nx], &z[nx..], &mut f, &mut a, &mut b)
+        .unwrap();
+    let want: Vec<f64> = f.into_iter().chain(a).chain(b).collect();
+    let got = graph.eval(&z).unwrap();
+    let scale = want.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    for i in 0..want.len() {
+        assert!(
+            (got[i] - want[i]).abs() < 1e-9 * scale,
+            "output {i}: {} vs {}",
+            got[i],
+            want[i]
+        );
+    }
+}

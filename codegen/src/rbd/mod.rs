@@ -103,8 +103,8 @@ pub use contact::{ContactModel, ContactParams, Smoothing};
 pub use linalg::{cholesky_in_place, cholesky_solve_in_place, ltl_in_place, ltl_solve_in_place};
 pub use model::{Body, Frame, JointKind, Model, Root};
 pub use robot::{
-    euler_xyz_rates, quaternion_from_euler_xyz, rotation_from_euler_xyz, ActuationSection, Robot,
-    RobotConfig, RobotSection, RobotWorkspace,
+    euler_xyz_rates, quaternion_from_euler_xyz, rotation_from_euler_xyz, ActuationSection,
+    JacobianWorkspace, Robot, RobotConfig, RobotSection, RobotWorkspace,
 };
 pub use spatial::{Force, Inertia, Motion, Transform};
 

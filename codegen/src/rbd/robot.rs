@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use num_dual::Dual;
 use serde::Deserialize;
 
 use super::algorithms::{aba_from_kinematics, kinematics, Data};
@@ -75,6 +76,20 @@ pub struct Robot {
     pub state_joints: Vec<usize>,
     /// For each control, the joint index in the model's order.
     pub actuated: Vec<usize>,
+}
+
+/// Scratch space of [`Robot::eval_jacobians_with`].
+#[derive(Clone, Debug)]
+pub struct JacobianWorkspace<T> {
+    ws: RobotWorkspace<T>,
+    wsd: RobotWorkspace<Dual<T>>,
+    m: Vec<T>,
+    id: Vec<T>,
+    acc: Vec<T>,
+    col: Vec<T>,
+    xd: Vec<Dual<T>>,
+    ad: Vec<Dual<T>>,
+    od: Vec<Dual<T>>,
 }
 
 /// Scratch space of [`Robot::eval_with`]: allocate once per scalar type, reuse for every call.
@@ -327,16 +342,132 @@ impl Robot {
         aba_from_kinematics(m, &mut ws.data, &ws.v, &ws.tau, fext)?;
         let ddq = &ws.data.ddq;
         let (dpos, dvel) = xdot.split_at_mut(nb + n);
-        if floating {
-            let omega = [vel[0], vel[1], vel[2]];
-            let rates = euler_xyz_rates(pos[0], pos[1], pos[2], &omega);
-            dpos[..3].copy_from_slice(&rates);
-            let pdot = mv3(&root.rot, &[vel[3], vel[4], vel[5]]);
-            dpos[3..6].copy_from_slice(&pdot);
-        }
-        dpos[nb..].copy_from_slice(&vel[nb..]);
+        self.position_rates(pos, vel, Some(&root.rot), dpos);
         for (i, d) in dvel.iter_mut().enumerate() {
             *d = ddq[self.velocity_index_in_pinocchio(i)];
+        }
+        Ok(())
+    }
+
+    /// The position part of `x'`: `[theta', p', q_j'] = [E(theta)^{-1} omega_B, R v_B, q_j']`
+    /// (`rot` = R(theta) if already computed).
+    fn position_rates<S: Scalar>(&self, pos: &[S], vel: &[S], rot: Option<&M3<S>>, out: &mut [S]) {
+        let nb = self.base_states();
+        if nb > 0 {
+            let omega = [vel[0], vel[1], vel[2]];
+            out[..3].copy_from_slice(&euler_xyz_rates(pos[0], pos[1], pos[2], &omega));
+            let r = match rot {
+                Some(r) => *r,
+                None => rotation_from_euler_xyz(pos[0], pos[1], pos[2]),
+            };
+            out[3..6].copy_from_slice(&mv3(&r, &[vel[3], vel[4], vel[5]]));
+        }
+        out[nb..].copy_from_slice(&vel[nb..]);
+    }
+
+    pub fn jacobian_workspace<T: Scalar>(&self) -> JacobianWorkspace<T> {
+        let (nx, nv) = (self.nx(), self.model.nv());
+        let zd = || Dual::new(zero::<T>(), zero::<T>());
+        JacobianWorkspace {
+            ws: self.workspace(),
+            wsd: self.workspace(),
+            m: vec![zero(); nv * nv],
+            id: vec![zero(); nv],
+            acc: vec![zero(); nv],
+            col: vec![zero(); nv],
+            xd: vec![zd(); nx],
+            ad: vec![zd(); nv],
+            od: vec![zd(); nx],
+        }
+    }
+
+    /// `f(x, u)` with `A_c = df/dx` and `B_c = df/du` (column-major, `nx x nx` and `nx x nu`, as
+    /// nalgebra stores them) by the inverse-dynamics route of Carpentier and Mansard (RSS 2018):
+    /// `a = M^{-1} (B u - ID(x, 0))`, `da/dx = -M^{-1} dID/dx (x, a)`, `da/du = M^{-1} B`, with
+    /// `dID/dx` by forward-mode duals through RNEA (cheaper than through ABA) and `M` factored by
+    /// [`super::ltl_in_place`] (no fill-in across branches). Written over the scalar so that the
+    /// code generator can trace it whole (HyQ with snapped rotations: 43.7k traced operations
+    /// against 60.1k for duals pushed through ABA, see the test
+    /// `rnea_route_traces_and_is_smaller_than_duals_through_aba`); on `f64` it is a reference,
+    /// not fast.
+    pub fn eval_jacobians_with<T: Scalar>(
+        &self,
+        jw: &mut JacobianWorkspace<T>,
+        x: &[T],
+        u: &[T],
+        f: &mut [T],
+        a_c: &mut [T],
+        b_c: &mut [T],
+    ) -> Result<(), RbdError> {
+        let (nx, nu, nv) = (self.nx(), self.nu(), self.model.nv());
+        Self::check_len("u", nu, u.len())?;
+        Self::check_len("f", nx, f.len())?;
+        Self::check_len("A_c", nx * nx, a_c.len())?;
+        Self::check_len("B_c", nx * nu, b_c.len())?;
+        let npos = nx - nv;
+        let JacobianWorkspace {
+            ws,
+            wsd,
+            m,
+            id,
+            acc,
+            col,
+            xd,
+            ad,
+            od,
+        } = jw;
+        self.mass_matrix_with(ws, x, m)?;
+        for a in acc.iter_mut() {
+            *a = zero();
+        }
+        self.inverse_dynamics_with(ws, x, acc, id)?;
+        super::linalg::ltl_in_place(nv, m)?;
+        for i in 0..nv {
+            acc[i] = -id[i];
+        }
+        for (k, &uk) in u.iter().enumerate() {
+            let i = self.control_index_in_state(k);
+            acc[i] += uk;
+        }
+        super::linalg::ltl_solve_in_place(nv, m, acc)?;
+        let (pos, vel) = x.split_at(npos);
+        self.position_rates(pos, vel, None, &mut f[..npos]);
+        f[npos..].copy_from_slice(acc);
+        for (i, a) in acc.iter().enumerate() {
+            ad[i] = Dual::new(*a, zero());
+        }
+        for j in 0..nx {
+            for (i, xi) in x.iter().enumerate() {
+                xd[i] = Dual::new(*xi, c(if i == j { 1.0 } else { 0.0 }));
+            }
+            // Position rows: differentiate the kinematic rates directly.
+            let (pd, vd) = xd.split_at(npos);
+            self.position_rates(pd, vd, None, &mut od[..npos]);
+            for i in 0..npos {
+                a_c[j * nx + i] = od[i].eps;
+            }
+            // Velocity rows: -M^{-1} dID/dx_j at a fixed.
+            self.inverse_dynamics_with(wsd, xd, ad, &mut od[..nv])?;
+            for i in 0..nv {
+                col[i] = -od[i].eps;
+            }
+            super::linalg::ltl_solve_in_place(nv, m, col)?;
+            for i in 0..nv {
+                a_c[j * nx + npos + i] = col[i];
+            }
+        }
+        for k in 0..nu {
+            for c_i in col.iter_mut() {
+                *c_i = zero();
+            }
+            col[self.control_index_in_state(k)] = c(1.0);
+            super::linalg::ltl_solve_in_place(nv, m, col)?;
+            for i in 0..npos {
+                b_c[k * nx + i] = zero();
+            }
+            for i in 0..nv {
+                b_c[k * nx + npos + i] = col[i];
+            }
         }
         Ok(())
     }
