@@ -20,6 +20,19 @@
 //! let vel: [f64; 3] = data.frame_linear_velocity(&model, id);   // world velocity of that point
 //! let names: Vec<&str> = model.joint_names();                    // order of the joint coordinates
 //! ```
+//! The robot of a model file (state layout below), for simulation and code generation:
+//! ```ignore
+//! let robot = Robot::from_toml_file("models/hyq.toml")?;        // GenericModel: nx 36, nu 12
+//! let mut ws = robot.workspace::<f64>();                          // allocate once
+//! robot.eval_with(&mut ws, &x, &u, &mut xdot)?;                   // f(x, u), ABA, no allocation
+//! robot.inverse_dynamics_with(&mut ws, &x, &acc, &mut gen_force)?; // RNEA in state coordinates
+//! robot.mass_matrix_with(&mut ws, &x, &mut m)?;                   // CRBA in state coordinates
+//! let mut jw = robot.jacobian_workspace::<f64>();
+//! robot.eval_jacobians_with(&mut jw, &x, &u, &mut f, &mut a_c, &mut b_c)?; // RNEA route
+//! let (q, v) = robot.state_to_pinocchio(&x)?;                     // for comparisons
+//! ```
+//! `evaluate_cases` is `gnms dynamics` without the files.
+//!
 //! Variants taking external forces (`rnea_with_forces`, `aba_with_forces`) accept one body-frame
 //! [`Force`] per body. All functions check lengths and return `Err(RbdError::Dimension)` on mismatch;
 //! none allocates after `Data::new`.

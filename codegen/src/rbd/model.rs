@@ -199,6 +199,12 @@ impl Model {
                     });
                 }
             }
+            if j.mimic.is_some() {
+                log::warn!(
+                    "joint '{}': <mimic> ignored (the joint moves freely)",
+                    j.name
+                );
+            }
             children.entry(j.parent.link.as_str()).or_default().push(j);
             parent_of
                 .entry(j.child.link.as_str())
