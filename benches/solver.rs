@@ -42,8 +42,9 @@ where
 fn scalar_iteration(c: &mut Criterion) {
     let mut g = c.benchmark_group("scalar_iteration");
     let guess = scalar::initial_guess();
+    // Single shooting is left out: its first full step diverges on this unstable system (the rollout stops
+    // at a NaN), so its time would not be that of an iteration.
     for v in [
-        Variant::ss(),
         Variant::ilqr(),
         Variant::gnms(),
         Variant::gnms_m(5),
