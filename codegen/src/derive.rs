@@ -60,7 +60,9 @@ pub fn trace_f<M: GenericModel>(model: &M, point: &[f64]) -> Result<Graph, Trace
     })
 }
 
-/// Traces f and its Jacobians into one graph with the outputs of [`Layout`].
+/// Traces f and its Jacobians into one graph with the outputs of [`Layout`]: through the model's own
+/// [`GenericModel::eval_jacobians`] when it has one, else by duals over the tracer seeded as `seeding`
+/// says.
 pub fn trace_f_jac<M: GenericModel>(
     model: &M,
     point: &[f64],
@@ -68,11 +70,29 @@ pub fn trace_f_jac<M: GenericModel>(
 ) -> Result<Graph, TraceError> {
     let (nx, nu) = (model.nx(), model.nu());
     check_point(point, nx + nu)?;
-    trace::trace(point, true, |inputs| match seeding {
-        Seeding::Columns => columns(model, inputs),
-        Seeding::Chunks8 => chunks::<8, M>(model, inputs),
-        Seeding::Chunks16 => chunks::<16, M>(model, inputs),
+    trace::trace(point, true, |inputs| {
+        if let Some(out) = provided(model, inputs) {
+            return out;
+        }
+        match seeding {
+            Seeding::Columns => columns(model, inputs),
+            Seeding::Chunks8 => chunks::<8, M>(model, inputs),
+            Seeding::Chunks16 => chunks::<16, M>(model, inputs),
+        }
     })
+}
+
+/// The model's own Jacobian route ([`GenericModel::eval_jacobians`]) traced, if it has one.
+fn provided<M: GenericModel>(model: &M, inputs: &[Tracer]) -> Option<Vec<Tracer>> {
+    let (nx, nu) = (model.nx(), model.nu());
+    let zero = Tracer::constant(0.0);
+    let (mut f, mut a, mut b) = (vec![zero; nx], vec![zero; nx * nx], vec![zero; nx * nu]);
+    if !model.eval_jacobians(&inputs[..nx], &inputs[nx..], &mut f, &mut a, &mut b) {
+        return None;
+    }
+    f.extend(a);
+    f.extend(b);
+    Some(f)
 }
 
 fn check_point(point: &[f64], n: usize) -> Result<(), TraceError> {

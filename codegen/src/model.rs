@@ -15,6 +15,23 @@ pub trait GenericModel {
     /// Writes f(x, u) into `xdot` (`x.len() == nx`, `u.len() == nu`, `xdot.len() == nx`).
     fn eval<T: Scalar>(&self, x: &[T], u: &[T], xdot: &mut [T]);
 
+    /// f(x, u) with A_c = df/dx and B_c = df/du written column-major into `a_c` (`nx * nx`) and `b_c`
+    /// (`nx * nu`), for a model that has a cheaper route to its Jacobians than forward-mode duals pushed
+    /// through [`GenericModel::eval`] (rigid bodies: duals through inverse dynamics). Written over the
+    /// scalar so that the code generator traces it like `eval`. Returns `false` when the model has no
+    /// such route (the default), and the generator differentiates `eval` itself.
+    fn eval_jacobians<T: Scalar>(
+        &self,
+        x: &[T],
+        u: &[T],
+        xdot: &mut [T],
+        a_c: &mut [T],
+        b_c: &mut [T],
+    ) -> bool {
+        let _ = (x, u, xdot, a_c, b_c);
+        false
+    }
+
     /// Where the code generator evaluates the model while tracing it (states, then controls; length
     /// `nx + nu`). Only comparisons on traced values depend on it: they are decided at this point and
     /// frozen into the generated code, so a branch-free model gives the same code for any point. The

@@ -98,3 +98,43 @@ fn cartpole_structural_zeros_are_constant_outputs() {
     // d theta''/d theta depends on the state.
     assert!(g.output_depends_on_input(layout.a().start + 4 + 3));
 }
+
+/// x' = x^2 u with its Jacobians supplied by the model: the generator traces them verbatim.
+struct OwnJacobians;
+impl GenericModel for OwnJacobians {
+    fn name(&self) -> &str {
+        "own"
+    }
+    fn nx(&self) -> usize {
+        1
+    }
+    fn nu(&self) -> usize {
+        1
+    }
+    fn eval<T: gnms_codegen::Scalar>(&self, x: &[T], u: &[T], xdot: &mut [T]) {
+        xdot[0] = x[0] * x[0] * u[0];
+    }
+    fn eval_jacobians<T: gnms_codegen::Scalar>(
+        &self,
+        x: &[T],
+        u: &[T],
+        xdot: &mut [T],
+        a_c: &mut [T],
+        b_c: &mut [T],
+    ) -> bool {
+        let x2 = x[0] * x[0];
+        xdot[0] = x2 * u[0];
+        a_c[0] = x[0] * u[0] * 2.0;
+        b_c[0] = x2;
+        true
+    }
+}
+
+#[test]
+fn a_models_own_jacobian_route_is_traced_instead_of_duals() {
+    check(&OwnJacobians, &points(2, 4));
+    let g = trace_f_jac(&OwnJacobians, &[0.5, 0.5], Seeding::Chunks8).unwrap();
+    let pruned = g.pruned(&[0, 1, 2]);
+    // x*x, x2*u, x*u, *2: the supplied formulas, shared x*x, nothing from a dual pass.
+    assert_eq!(pruned.op_count(), 4);
+}
