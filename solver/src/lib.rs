@@ -11,6 +11,7 @@ pub mod cost;
 pub mod dynamics;
 pub mod error;
 pub mod integrator;
+pub mod kernels;
 pub mod lq;
 pub mod solver;
 pub mod variant;

@@ -1,0 +1,317 @@
+//! The Riccati sweep's products at HyQ size (NX = 36, NU = 12), f64, fixed-size storage: nalgebra's
+//! plain `SMatrix` operators and `gemm`/`gemm_tr`, `matrixmultiply::dgemm` on the same storage, and
+//! this crate's kernels (every variant this CPU runs), then one whole stage. Throughput is in
+//! floating-point operations, so criterion's "elem/s" reads as FLOP/s.
+//!
+//! `cargo bench -p gnms-solver --bench kernels` (add a filter such as `riccati_stage` after `--`).
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use gnms_solver::cost::{StageQuadratic, TerminalQuadratic};
+use gnms_solver::kernels::{self, Accum, Isa, StageInput, StageOutput};
+use gnms_solver::lq::{backward_sweep, LqProblem, LqSolution};
+use nalgebra::{SMatrix, SVector};
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+const NX: usize = 36;
+const NU: usize = 12;
+type Mxx = SMatrix<f64, NX, NX>;
+type Mxu = SMatrix<f64, NX, NU>;
+type Mux = SMatrix<f64, NU, NX>;
+type Muu = SMatrix<f64, NU, NU>;
+
+fn rnd<const R: usize, const C: usize>(seed: u64) -> SMatrix<f64, R, C> {
+    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    SMatrix::from_fn(|_, _| {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    })
+}
+
+fn spd<const N: usize>(seed: u64) -> SMatrix<f64, N, N> {
+    let m = rnd::<N, N>(seed);
+    m * m.transpose() + SMatrix::identity()
+}
+
+/// The variants this CPU runs, named.
+fn variants() -> Vec<(&'static str, Isa)> {
+    [
+        ("baseline", Isa::Baseline),
+        ("avx2", Isa::Avx2),
+        ("avx512", Isa::Avx512),
+    ]
+    .into_iter()
+    .filter(|(_, v)| v.or_supported() == *v)
+    .collect()
+}
+
+/// C = A B by `matrixmultiply` on column-major storage of M x K (or, transposed, K x M) A, K x N B.
+fn mm_dgemm<const M: usize, const K: usize, const N: usize>(
+    a: &[f64],
+    a_transposed: bool,
+    b: &[f64],
+    c: &mut [f64],
+) {
+    assert!(c.len() == M * N && b.len() == K * N && a.len() == M * K);
+    let (rsa, csa) = if a_transposed {
+        (K as isize, 1)
+    } else {
+        (1, M as isize)
+    };
+    // SAFETY: the lengths checked above cover every index the strides reach; c aliases neither a
+    // nor b (distinct borrows).
+    unsafe {
+        matrixmultiply::dgemm(
+            M,
+            K,
+            N,
+            1.0,
+            a.as_ptr(),
+            rsa,
+            csa,
+            b.as_ptr(),
+            1,
+            K as isize,
+            0.0,
+            c.as_mut_ptr(),
+            1,
+            M as isize,
+        )
+    }
+}
+
+fn products(c: &mut Criterion) {
+    let a: Mxx = rnd(1);
+    let s: Mxx = spd(2);
+    let b: Mxu = rnd(3);
+    let l: Mux = rnd(4);
+    let h: Muu = spd(5);
+
+    let mut g = c.benchmark_group("gemm_36x36x36");
+    g.throughput(Throughput::Elements(2 * 36 * 36 * 36));
+    g.bench_function("nalgebra_mul", |bn| {
+        bn.iter(|| black_box(&a) * black_box(&s))
+    });
+    g.bench_function("nalgebra_gemm", |bn| {
+        let mut out = Mxx::zeros();
+        bn.iter(|| out.gemm(1.0, black_box(&a), black_box(&s), 0.0));
+        black_box(out);
+    });
+    g.bench_function("matrixmultiply", |bn| {
+        let mut out = Mxx::zeros();
+        bn.iter(|| {
+            mm_dgemm::<NX, NX, NX>(
+                black_box(a.as_slice()),
+                false,
+                s.as_slice(),
+                out.as_mut_slice(),
+            )
+        });
+    });
+    for (name, isa) in variants() {
+        g.bench_function(BenchmarkId::new("kernels", name), |bn| {
+            let mut out = Mxx::zeros();
+            bn.iter(|| {
+                kernels::mul_nn_with(isa, black_box(&a), black_box(&s), &mut out, Accum::Set)
+            });
+        });
+    }
+    g.finish();
+
+    // A'SA: two full products (nalgebra, matrixmultiply) against T = SA plus the upper blocks of
+    // A'T (kernels). FLOPs are counted as two full products for all, so the rates compare one task.
+    let mut g = c.benchmark_group("AtSA_36");
+    g.throughput(Throughput::Elements(2 * 2 * 36 * 36 * 36));
+    g.bench_function("nalgebra_mul", |bn| {
+        bn.iter(|| black_box(&a).tr_mul(&(black_box(&s) * a)))
+    });
+    g.bench_function("nalgebra_gemm_tr", |bn| {
+        let (mut t, mut out) = (Mxx::zeros(), Mxx::zeros());
+        bn.iter(|| {
+            t.gemm(1.0, black_box(&s), black_box(&a), 0.0);
+            out.gemm_tr(1.0, &a, &t, 0.0);
+        });
+        black_box(out);
+    });
+    g.bench_function("matrixmultiply", |bn| {
+        let (mut t, mut out) = (Mxx::zeros(), Mxx::zeros());
+        bn.iter(|| {
+            mm_dgemm::<NX, NX, NX>(
+                black_box(s.as_slice()),
+                false,
+                a.as_slice(),
+                t.as_mut_slice(),
+            );
+            mm_dgemm::<NX, NX, NX>(a.as_slice(), true, t.as_slice(), out.as_mut_slice());
+        });
+    });
+    for (name, isa) in variants() {
+        g.bench_function(BenchmarkId::new("kernels", name), |bn| {
+            let mut out = Mxx::zeros();
+            bn.iter(|| kernels::at_s_a_with(isa, black_box(&a), black_box(&s), &mut out));
+        });
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("BtSB_12_36");
+    g.throughput(Throughput::Elements(2 * 12 * 36 * 36 + 2 * 12 * 36 * 12));
+    g.bench_function("nalgebra_mul", |bn| {
+        bn.iter(|| black_box(&b).tr_mul(&(black_box(&s) * b)))
+    });
+    g.bench_function("kernels", |bn| {
+        let mut out = Muu::zeros();
+        bn.iter(|| kernels::at_s_a(black_box(&b), black_box(&s), &mut out));
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("BtSA_12_36");
+    g.throughput(Throughput::Elements(2 * 2 * 12 * 36 * 36));
+    g.bench_function("nalgebra_mul", |bn| {
+        bn.iter(|| black_box(&b).transpose() * black_box(&s) * a)
+    });
+    g.bench_function("kernels", |bn| {
+        let mut out = Mux::zeros();
+        bn.iter(|| kernels::bt_s_a(black_box(&b), black_box(&s), &a, &mut out));
+    });
+    g.finish();
+
+    let v: SVector<f64, NX> = rnd(6);
+    let mut g = c.benchmark_group("vector_36");
+    g.throughput(Throughput::Elements(2 * 36 * 36));
+    g.bench_function("nalgebra_At_v", |bn| {
+        bn.iter(|| black_box(&a).tr_mul(black_box(&v)))
+    });
+    g.bench_function("kernels_At_v", |bn| {
+        let mut y = SVector::<f64, NX>::zeros();
+        bn.iter(|| kernels::tr_mul_vec(black_box(&a), black_box(&v), &mut y));
+    });
+    g.bench_function("nalgebra_A_v", |bn| {
+        bn.iter(|| black_box(&a) * black_box(&v))
+    });
+    g.bench_function("kernels_A_v", |bn| {
+        let mut y = SVector::<f64, NX>::zeros();
+        bn.iter(|| kernels::mul_vec(black_box(&a), black_box(&v), &mut y, Accum::Set));
+    });
+    g.finish();
+
+    // Cholesky of H (12x12) and -H^{-1} [h G]: 37 right-hand sides.
+    let gt: SMatrix<f64, 37, NU> = rnd(7);
+    let mut g = c.benchmark_group("chol_solve_12_rhs37");
+    g.throughput(Throughput::Elements(
+        (12 * 12 * 12 / 3 + 2 * 12 * 12 * 37) as u64,
+    ));
+    g.bench_function("nalgebra", |bn| {
+        let rhs = gt.transpose();
+        bn.iter(|| -black_box(&h).cholesky().unwrap().solve(black_box(&rhs)))
+    });
+    g.bench_function("kernels", |bn| {
+        let mut x = SMatrix::<f64, 37, NU>::zeros();
+        bn.iter(|| kernels::neg_solve_right_spd(black_box(&h), black_box(&gt), &mut x));
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("LtHL_12_36");
+    g.throughput(Throughput::Elements(2 * 12 * 12 * 36 + 2 * 36 * 12 * 36));
+    g.bench_function("nalgebra_mul", |bn| {
+        bn.iter(|| black_box(&l).tr_mul(&(black_box(&h) * l)))
+    });
+    g.bench_function("kernels", |bn| {
+        let mut out = Mxx::zeros();
+        bn.iter(|| kernels::lt_h_l(black_box(&l), black_box(&h), &mut out));
+    });
+    g.finish();
+}
+
+/// A problem of `stages` stages with random data (fixed seeds), for the whole-stage comparison.
+fn problem(stages: usize) -> LqProblem<NX, NU> {
+    let mut p = LqProblem::<NX, NU>::zeros(stages);
+    for n in 0..stages {
+        let k = 100 * n as u64;
+        p.a[n] = Mxx::identity() + rnd::<NX, NX>(k + 1) * 0.05;
+        p.b[n] = rnd(k + 2);
+        p.d[n] = rnd(k + 3);
+        p.stage[n] = StageQuadratic {
+            q: 0.0,
+            q_x: rnd(k + 4),
+            q_u: rnd(k + 5),
+            hess_xx: spd(k + 6),
+            hess_uu: spd(k + 7),
+            hess_ux: rnd::<NU, NX>(k + 8) * 0.1,
+        };
+    }
+    p.terminal = TerminalQuadratic {
+        q: 0.0,
+        q_x: rnd(9),
+        hess_xx: spd(10),
+    };
+    p
+}
+
+/// Times `sweep` (which runs `STAGES` stages) so that criterion sees the time of one stage.
+fn per_stage(iters: u64, stages: usize, mut sweep: impl FnMut()) -> Duration {
+    let sweeps = iters.div_ceil(stages as u64).max(1);
+    let t = Instant::now();
+    for _ in 0..sweeps {
+        sweep();
+    }
+    t.elapsed()
+        .mul_f64(iters as f64 / (sweeps * stages as u64) as f64)
+}
+
+fn stage(c: &mut Criterion) {
+    const STAGES: usize = 16;
+    let p = problem(STAGES);
+    let mut g = c.benchmark_group("riccati_stage_36_12");
+    g.throughput(Throughput::Elements(kernels::stage_flops(NX, NU) as u64));
+    g.bench_function("lq_backward_sweep_nalgebra", |bn| {
+        let mut sol = LqSolution::<NX, NU>::zeros(STAGES);
+        bn.iter_custom(|iters| {
+            per_stage(iters, STAGES, || {
+                backward_sweep(black_box(&p), &mut sol).unwrap()
+            })
+        });
+    });
+    for (name, isa) in variants() {
+        g.bench_function(BenchmarkId::new("kernels", name), |bn| {
+            let mut sol = LqSolution::<NX, NU>::zeros(STAGES);
+            bn.iter_custom(|iters| {
+                per_stage(iters, STAGES, || {
+                    sol.value_hess[STAGES] = p.terminal.hess_xx;
+                    sol.value_grad[STAGES] = p.terminal.q_x;
+                    for n in (0..STAGES).rev() {
+                        let (hess_head, hess_tail) = sol.value_hess.split_at_mut(n + 1);
+                        let (grad_head, grad_tail) = sol.value_grad.split_at_mut(n + 1);
+                        let inp = StageInput {
+                            a: &p.a[n],
+                            b: &p.b[n],
+                            d: &p.d[n],
+                            cost: &p.stage[n],
+                            s_next: &hess_tail[0],
+                            sv_next: &grad_tail[0],
+                        };
+                        let out = StageOutput {
+                            s: &mut hess_head[n],
+                            sv: &mut grad_head[n],
+                            ff: &mut sol.ff[n],
+                            gain: &mut sol.gain[n],
+                        };
+                        kernels::riccati_stage_with(isa, black_box(&inp), out).unwrap();
+                    }
+                })
+            });
+        });
+    }
+    g.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2))
+        .sample_size(30);
+    targets = products, stage
+}
+criterion_main!(benches);

@@ -1,0 +1,259 @@
+//! Every kernel against nalgebra's plain products on random matrices (relative 1e-12), in every
+//! variant this CPU can run, at the HyQ sizes and at odd sizes that exercise the block tails; the
+//! whole stage against `lq::backward_sweep` on a one-stage problem.
+
+use super::*;
+use crate::cost::TerminalQuadratic;
+use crate::lq::{backward_sweep, LqProblem, LqSolution};
+use proptest::prelude::*;
+
+const VARIANTS: [Isa; 3] = [Isa::Baseline, Isa::Avx2, Isa::Avx512];
+
+/// Deterministic uniform numbers in [-1, 1) (xorshift64*), so failures reproduce.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        let v = self.0.wrapping_mul(0x2545_f491_4f6c_dd1d);
+        (v >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+    fn mat<const R: usize, const C: usize>(&mut self) -> SMatrix<f64, R, C> {
+        SMatrix::from_fn(|_, _| self.next())
+    }
+    fn spd<const N: usize>(&mut self) -> SMatrix<f64, N, N> {
+        let m = self.mat::<N, N>();
+        m * m.transpose() + SMatrix::identity()
+    }
+}
+
+fn assert_close<const R: usize, const C: usize>(
+    got: &SMatrix<f64, R, C>,
+    want: &SMatrix<f64, R, C>,
+    what: &str,
+) {
+    let err = (got - want).amax();
+    let scale = want.amax().max(1.0);
+    assert!(
+        err <= 1e-12 * scale,
+        "{what}: max abs error {err:e} against max entry {scale:e}"
+    );
+}
+
+fn check_nn<const M: usize, const K: usize, const N: usize>(rng: &mut Rng) {
+    let a = rng.mat::<M, K>();
+    let b = rng.mat::<K, N>();
+    let c0 = rng.mat::<M, N>();
+    for isa in VARIANTS {
+        let mut c = c0;
+        mul_nn_with(isa, &a, &b, &mut c, Accum::Set);
+        assert_close(&c, &(a * b), &format!("{isa:?} nn {M}x{K}x{N} set"));
+        let mut c = c0;
+        mul_nn_with(isa, &a, &b, &mut c, Accum::Add);
+        assert_close(&c, &(c0 + a * b), &format!("{isa:?} nn {M}x{K}x{N} add"));
+    }
+}
+
+#[test]
+fn nn_matches_nalgebra_at_riccati_and_tail_sizes() {
+    let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+    check_nn::<36, 36, 36>(&mut rng);
+    check_nn::<12, 36, 36>(&mut rng);
+    check_nn::<12, 36, 12>(&mut rng);
+    check_nn::<36, 12, 12>(&mut rng);
+    check_nn::<36, 36, 12>(&mut rng);
+    // Tails: rows 37 = 24 + 8 + 4 + 1, 13 = 12 + 1; columns 7 = 4 + 3 singles.
+    check_nn::<37, 5, 7>(&mut rng);
+    check_nn::<13, 9, 6>(&mut rng);
+    check_nn::<1, 1, 1>(&mut rng);
+}
+
+#[test]
+fn nt_tn_and_vector_products_match_nalgebra() {
+    let mut rng = Rng(7);
+    let a = rng.mat::<36, 12>();
+    let b = rng.mat::<36, 12>();
+    let mut c = SMatrix::<f64, 36, 36>::zeros();
+    mul_nt(&a, &b, &mut c, Accum::Set);
+    assert_close(&c, &(a * b.transpose()), "nt 36x12x36");
+    let c0 = c;
+    mul_nt(&a, &b, &mut c, Accum::Add);
+    assert_close(&c, &(c0 + a * b.transpose()), "nt add");
+
+    let a = rng.mat::<36, 36>();
+    let b = rng.mat::<36, 12>();
+    let mut c = SMatrix::<f64, 36, 12>::zeros();
+    mul_tn(&a, &b, &mut c);
+    assert_close(&c, &a.tr_mul(&b), "tn 36x36x12");
+
+    let x = rng.mat::<36, 1>();
+    let mut y = rng.mat::<36, 1>();
+    let y0 = y;
+    mul_vec(&a, &x, &mut y, Accum::Add);
+    assert_close(&y, &(y0 + a * x), "A x add");
+    let mut z = SVector::<f64, 12>::zeros();
+    tr_mul_vec(&b, &x, &mut z);
+    assert_close(&z, &b.tr_mul(&x), "B' x");
+}
+
+#[test]
+fn symmetric_products_match_nalgebra_and_are_exactly_symmetric() {
+    let mut rng = Rng(11);
+    let a = rng.mat::<36, 36>();
+    let s = rng.spd::<36>();
+    for isa in VARIANTS {
+        let mut c = SMatrix::<f64, 36, 36>::zeros();
+        at_s_a_with(isa, &a, &s, &mut c);
+        assert_close(&c, &(a.transpose() * s * a), &format!("{isa:?} A'SA"));
+        assert_eq!(c, c.transpose(), "{isa:?} A'SA symmetric");
+    }
+    let b = rng.mat::<36, 12>();
+    let mut c = SMatrix::<f64, 12, 12>::zeros();
+    at_s_a(&b, &s, &mut c);
+    assert_close(&c, &(b.transpose() * s * b), "B'SB");
+    let mut g = SMatrix::<f64, 12, 36>::zeros();
+    bt_s_a(&b, &s, &a, &mut g);
+    assert_close(&g, &(b.transpose() * s * a), "B'SA");
+    let l = rng.mat::<12, 36>();
+    let h = rng.spd::<12>();
+    let mut c = SMatrix::<f64, 36, 36>::zeros();
+    lt_h_l(&l, &h, &mut c);
+    assert_close(&c, &(l.transpose() * h * l), "L'HL");
+    // Odd sizes: upper-triangle blocking with tails.
+    let a = rng.mat::<7, 13>();
+    let s = rng.spd::<7>();
+    let mut c = SMatrix::<f64, 13, 13>::zeros();
+    at_s_a(&a, &s, &mut c);
+    assert_close(&c, &(a.transpose() * s * a), "A'SA 7x13");
+}
+
+#[test]
+fn cholesky_solve_matches_nalgebra_and_rejects_indefinite() {
+    let mut rng = Rng(13);
+    let h = rng.spd::<12>();
+    let y = rng.mat::<37, 12>();
+    let mut x = SMatrix::<f64, 37, 12>::zeros();
+    assert!(neg_solve_right_spd(&h, &y, &mut x));
+    let want = -(h.cholesky().unwrap().solve(&y.transpose())).transpose();
+    assert_close(&x, &want, "-Y H^-1");
+    let mut bad = h;
+    bad[(5, 5)] = -1e3;
+    assert!(!neg_solve_right_spd(&bad, &y, &mut x));
+    bad[(5, 5)] = f64::NAN;
+    assert!(!neg_solve_right_spd(&bad, &y, &mut x));
+}
+
+/// One-stage problem with random data, S_N symmetric positive definite.
+fn one_stage<const NX: usize, const NU: usize>(rng: &mut Rng) -> LqProblem<NX, NU> {
+    let mut p = LqProblem::<NX, NU>::zeros(1);
+    p.a[0] = rng.mat();
+    p.b[0] = rng.mat();
+    p.d[0] = rng.mat();
+    let c = &mut p.stage[0];
+    c.q_x = rng.mat();
+    c.q_u = rng.mat();
+    c.hess_xx = rng.spd();
+    c.hess_uu = rng.spd();
+    c.hess_ux = rng.mat();
+    p.terminal = TerminalQuadratic {
+        q: 0.0,
+        q_x: rng.mat(),
+        hess_xx: rng.spd(),
+    };
+    p
+}
+
+fn check_stage<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, expect_shift: bool) {
+    let mut want = LqSolution::<NX, NU>::zeros(1);
+    backward_sweep(p, &mut want).unwrap();
+    assert_eq!(want.regularised, expect_shift as usize);
+    let inp = StageInput {
+        a: &p.a[0],
+        b: &p.b[0],
+        d: &p.d[0],
+        cost: &p.stage[0],
+        s_next: &p.terminal.hess_xx,
+        sv_next: &p.terminal.q_x,
+    };
+    for isa in VARIANTS {
+        let (mut s, mut sv) = (SMatrix::zeros(), SVector::zeros());
+        let (mut ff, mut gain) = (SVector::zeros(), SMatrix::zeros());
+        let out = StageOutput {
+            s: &mut s,
+            sv: &mut sv,
+            ff: &mut ff,
+            gain: &mut gain,
+        };
+        let shifted = riccati_stage_with(isa, &inp, out).unwrap();
+        assert_eq!(shifted, expect_shift, "{isa:?} shift");
+        // The stage's own relative accuracy: scale by the largest entry of each quantity.
+        assert_close(&s, &want.value_hess[0], &format!("{isa:?} S {NX}/{NU}"));
+        assert_eq!(s, s.transpose(), "{isa:?} S symmetric");
+        assert_close(&sv, &want.value_grad[0], &format!("{isa:?} s {NX}/{NU}"));
+        assert_close(&ff, &want.ff[0], &format!("{isa:?} l {NX}/{NU}"));
+        assert_close(&gain, &want.gain[0], &format!("{isa:?} L {NX}/{NU}"));
+    }
+}
+
+#[test]
+fn riccati_stage_matches_lq_backward_sweep() {
+    let mut rng = Rng(17);
+    check_stage(&one_stage::<36, 12>(&mut rng), false);
+    check_stage(&one_stage::<7, 3>(&mut rng), false);
+    check_stage(&one_stage::<1, 1>(&mut rng), false);
+}
+
+#[test]
+fn riccati_stage_regularises_like_lq_and_rejects_non_finite_h() {
+    let mut rng = Rng(19);
+    let mut p = one_stage::<36, 12>(&mut rng);
+    // H = R + B'S'B with B = 0 and an indefinite R: needs the shift.
+    p.b[0].fill(0.0);
+    p.stage[0].hess_uu = -SMatrix::identity() * 1e-6;
+    p.stage[0].hess_uu[(0, 0)] = 1.0;
+    check_stage(&p, true);
+
+    p.stage[0].hess_uu[(3, 3)] = f64::INFINITY;
+    let inp = StageInput {
+        a: &p.a[0],
+        b: &p.b[0],
+        d: &p.d[0],
+        cost: &p.stage[0],
+        s_next: &p.terminal.hess_xx,
+        sv_next: &p.terminal.q_x,
+    };
+    let (mut s, mut sv) = (SMatrix::zeros(), SVector::zeros());
+    let (mut ff, mut gain) = (SVector::zeros(), SMatrix::zeros());
+    let out = StageOutput {
+        s: &mut s,
+        sv: &mut sv,
+        ff: &mut ff,
+        gain: &mut gain,
+    };
+    assert_eq!(riccati_stage(&inp, out), Err(NonFiniteH));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(32))]
+    /// Odd fixed sizes with arbitrary entries (including large magnitudes), every variant.
+    #[test]
+    fn nn_and_nt_match_nalgebra_on_arbitrary_entries(
+        av in proptest::collection::vec(-1e3f64..1e3, 11 * 6),
+        bv in proptest::collection::vec(-1e3f64..1e3, 6 * 5),
+    ) {
+        let a = SMatrix::<f64, 11, 6>::from_column_slice(&av);
+        let b = SMatrix::<f64, 6, 5>::from_column_slice(&bv);
+        let scale = a.abs() * b.abs();
+        for isa in VARIANTS {
+            let mut c = SMatrix::<f64, 11, 5>::zeros();
+            mul_nn_with(isa, &a, &b, &mut c, Accum::Set);
+            let err = (c - a * b).abs();
+            prop_assert!(err.iter().zip(scale.iter()).all(|(e, s)| *e <= 1e-14 * s.max(1e-300)));
+        }
+        let bt = b.transpose();
+        let mut c = SMatrix::<f64, 11, 5>::zeros();
+        mul_nt(&a, &bt, &mut c, Accum::Set);
+        prop_assert!((c - a * b).amax() <= 1e-12 * scale.amax().max(1.0));
+    }
+}
