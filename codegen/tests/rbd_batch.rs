@@ -119,8 +119,8 @@ fn another_joint_order_permutes_inputs_and_outputs_alike() {
     .unwrap();
     assert!(free.ddq[0] != base.ddq[0]);
     let scale = base.rnea[0].iter().fold(1.0f64, |a, x| a.max(x.abs()));
-    for i in 0..18 {
-        assert!((base.rnea[0][i] - tau[i]).abs() < 1e-9 * scale);
+    for (r, t) in base.rnea[0].iter().zip(&tau) {
+        assert!((r - t).abs() < 1e-9 * scale);
     }
 }
 

@@ -315,7 +315,7 @@ fn contact_forces_act_through_the_foot_jacobians() {
         }
     }
     let ddq = aba(m, &mut data, &q, &v, &tau).unwrap().to_vec();
-    let mut want = vec![0.0; 18];
+    let mut want = [0.0; 18];
     want[..3].copy_from_slice(&ddq[3..6]);
     want[3..6].copy_from_slice(&ddq[0..3]);
     for (s, &j) in r.state_joints.iter().enumerate() {

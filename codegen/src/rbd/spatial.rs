@@ -492,7 +492,7 @@ impl<T: Scalar> Sym6<T> {
         Sym6 { a, b, c: c1 }
     }
     /// Dense 6x6 in (angular, linear) order.
-    pub fn to_dense(&self) -> [[T; 6]; 6] {
+    pub fn to_dense(self) -> [[T; 6]; 6] {
         let mut m = [[zero(); 6]; 6];
         for i in 0..3 {
             for j in 0..3 {
