@@ -15,7 +15,7 @@ fn solve_json(args: &[&str]) -> serde_json::Value {
         String::from_utf8_lossy(&out.stderr)
     );
     // The table goes to stderr when the JSON goes to stdout.
-    assert!(String::from_utf8_lossy(&out.stderr).contains("contraction"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("C (eq. 16)"));
     serde_json::from_slice(&out.stdout).expect("stdout is JSON")
 }
 

@@ -254,6 +254,33 @@ impl<const NX: usize, const NU: usize> SolveResult<NX, NU> {
     pub fn contraction_rate(&self) -> Option<f64> {
         contraction_rate(&self.iterations)
     }
+
+    /// Eq. (16) taken literally, |U^{k+1} - U*| / |U^k - U*|, against a reference solution `u_star`
+    /// (converged much further than this run, e.g. a run with zero tolerances); needs
+    /// [`Settings::store_iterates`]. Uses the iterates k >= 1 down to 1e-9 times the first distance (below
+    /// that the reference's own error would show) and returns the geometric mean of the last (up to)
+    /// three ratios. `None` without two such iterates or for a reference of the wrong length.
+    pub fn contraction_rate_to(&self, u_star: &[SVector<f64, NU>]) -> Option<f64> {
+        if u_star.len() != self.u.len() {
+            return None;
+        }
+        let dist = |u: &[SVector<f64, NU>]| -> f64 {
+            u.iter()
+                .zip(u_star)
+                .map(|(a, b)| (a - b).norm_squared())
+                .sum::<f64>()
+                .sqrt()
+        };
+        let e: Vec<f64> = self.iterates.iter().skip(1).map(|it| dist(&it.u)).collect();
+        let floor = 1e-9 * e.first().copied().unwrap_or(0.0);
+        let e: Vec<f64> = e.into_iter().take_while(|&e| e > floor).collect();
+        if e.len() < 2 {
+            return None;
+        }
+        let ratios: Vec<f64> = e.windows(2).map(|w| w[1] / w[0]).collect();
+        let tail = &ratios[ratios.len().saturating_sub(3)..];
+        Some((tail.iter().map(|r| r.ln()).sum::<f64>() / tail.len() as f64).exp())
+    }
 }
 
 /// See [`SolveResult::contraction_rate`].

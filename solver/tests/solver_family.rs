@@ -582,3 +582,68 @@ fn euler_scheme_and_sub_steps_feed_the_solver_too() {
     let r = run(p, s, &pendulum_guess());
     assert_eq!(r.status, Status::Converged);
 }
+
+#[test]
+fn contraction_estimates_recover_a_known_linear_rate() {
+    use gnms_solver::{Iterate, IterationRecord, PhaseTimes};
+    let c = 0.3f64;
+    let u_star = vec![SVector::<f64, 1>::from([2.0]); 4];
+    let v = [1.0, -2.0, 0.5, 3.0];
+    let u_at = |k: i32| -> Vec<SVector<f64, 1>> {
+        (0..4)
+            .map(|n| SVector::from([2.0 + c.powi(k) * v[n]]))
+            .collect()
+    };
+    let record = |k: usize, du: f64| IterationRecord {
+        iteration: k,
+        cost: 1.0,
+        defect_sum: 0.0,
+        merit: 1.0,
+        merit_weight: 0.0,
+        du_norm: du,
+        step: 1.0,
+        line_search_trials: 1,
+        regularised_stages: 0,
+        times: PhaseTimes::default(),
+        time_ms: 0.0,
+    };
+    let norm = |a: &[SVector<f64, 1>], b: &[SVector<f64, 1>]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).norm_squared())
+            .sum::<f64>()
+            .sqrt()
+    };
+    let iterates: Vec<Iterate<1, 1>> = (0..12)
+        .map(|k| Iterate {
+            x: vec![],
+            u: u_at(k),
+            defects: vec![],
+        })
+        .collect();
+    let records: Vec<IterationRecord> = (0..12)
+        .map(|k| {
+            record(
+                k,
+                if k == 0 {
+                    0.0
+                } else {
+                    norm(&u_at(k as i32), &u_at(k as i32 - 1))
+                },
+            )
+        })
+        .collect();
+    let r = SolveResult {
+        status: Status::MaxIterations,
+        intervals: 1,
+        iterations: records,
+        x: vec![],
+        u: u_at(11),
+        defects: vec![],
+        feedback: vec![],
+        iterates,
+    };
+    assert!((r.contraction_rate().unwrap() - c).abs() < 1e-8);
+    assert!((r.contraction_rate_to(&u_star).unwrap() - c).abs() < 1e-8);
+    assert_eq!(r.contraction_rate_to(&u_star[..2]), None);
+}

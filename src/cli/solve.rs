@@ -106,6 +106,8 @@ struct RunJson {
     #[serde(rename = "final")]
     final_: FinalJson,
     contraction_rate: Option<f64>,
+    /// Eq. (16) against the same variant iterated to round-off (`SolveResult::contraction_rate_to`).
+    contraction_rate_eq16: Option<f64>,
     sensitivity: &'static str,
     full_step: bool,
     threads: usize,
@@ -135,7 +137,12 @@ fn to_rows<const R: usize>(v: &[nalgebra::SVector<f64, R>]) -> Vec<Vec<f64>> {
     v.iter().map(|x| x.iter().copied().collect()).collect()
 }
 
-fn run_json(args: &SolveArgs, variant: Variant, r: &SolveResult<1, 1>) -> RunJson {
+fn run_json(
+    args: &SolveArgs,
+    variant: Variant,
+    r: &SolveResult<1, 1>,
+    eq16: Option<f64>,
+) -> RunJson {
     let last = r.last();
     RunJson {
         model: "scalar",
@@ -169,6 +176,7 @@ fn run_json(args: &SolveArgs, variant: Variant, r: &SolveResult<1, 1>) -> RunJso
             u: to_rows(&r.u),
         },
         contraction_rate: r.contraction_rate(),
+        contraction_rate_eq16: eq16,
         sensitivity: match args.sensitivity {
             SensitivityArg::Exact => "exact",
             SensitivityArg::EulerApprox => "euler_approx",
@@ -194,6 +202,7 @@ pub fn run(args: SolveArgs) -> CliResult {
     };
     let guess = scalar::initial_guess();
     let mut results = Vec::new();
+    let mut eq16 = Vec::new();
     for &variant in &variants {
         let settings = Settings {
             variant,
@@ -206,11 +215,26 @@ pub fn run(args: SolveArgs) -> CliResult {
                 LineSearch::default()
             },
             threads: args.threads,
-            store_iterates: args.plot.is_some(),
+            // Needed for the plot and for eq. (16) against the solution; small for the 1-D example.
+            store_iterates: true,
             ..Settings::default()
         };
-        let mut solver = Solver::new(scalar::problem_with(sensitivity)?, settings)?;
-        results.push(solver.solve(&guess)?);
+        let mut solver = Solver::new(scalar::problem_with(sensitivity)?, settings.clone())?;
+        let result = solver.solve(&guess)?;
+        // Eq. (16) needs U*: the same variant iterated with zero tolerances to round-off.
+        let reference = Solver::new(
+            scalar::problem_with(sensitivity)?,
+            Settings {
+                max_iterations: REFERENCE_ITERATIONS,
+                j_rel_min: 0.0,
+                d_max: 0.0,
+                store_iterates: false,
+                ..settings
+            },
+        )?
+        .solve(&guess)?;
+        eq16.push(result.contraction_rate_to(&reference.u));
+        results.push(result);
     }
 
     // The table goes to stdout unless stdout carries the JSON.
@@ -220,13 +244,14 @@ pub fn run(args: SolveArgs) -> CliResult {
     } else {
         Box::new(std::io::stdout())
     };
-    write_table(&mut table, &variants, &results)?;
+    write_table(&mut table, &variants, &results, &eq16)?;
 
     if let Some(path) = &args.json {
         let runs: Vec<RunJson> = variants
             .iter()
             .zip(&results)
-            .map(|(&v, r)| run_json(&args, v, r))
+            .zip(&eq16)
+            .map(|((&v, r), &c)| run_json(&args, v, r, c))
             .collect();
         let out = OutputJson {
             first: &runs[0],
@@ -249,6 +274,7 @@ fn write_table(
     w: &mut dyn Write,
     variants: &[Variant],
     results: &[SolveResult<1, 1>],
+    eq16: &[Option<f64>],
 ) -> std::io::Result<()> {
     for (v, r) in variants.iter().zip(results) {
         writeln!(
@@ -274,22 +300,23 @@ fn write_table(
     }
     writeln!(
         w,
-        "{:<14} {:>6} {:>22} {:>11} {:>12} {:>10}",
-        "algorithm", "iters", "final cost", "defect sum", "contraction", "total ms"
+        "{:<14} {:>6} {:>22} {:>11} {:>12} {:>12} {:>10}",
+        "algorithm", "iters", "final cost", "defect sum", "C (updates)", "C (eq. 16)", "total ms"
     )?;
-    for (v, r) in variants.iter().zip(results) {
+    for (k, (v, r)) in variants.iter().zip(results).enumerate() {
         let total: f64 = r.iterations.iter().map(|i| i.time_ms).sum();
-        let rate = r
-            .contraction_rate()
-            .map_or("-".to_string(), |c| format!("{c:.4}"));
+        let fmt = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.4}"));
+        let rate = fmt(r.contraction_rate());
+        let rate_eq16 = fmt(eq16[k]);
         writeln!(
             w,
-            "{:<14} {:>6} {:>22.15e} {:>11.3e} {:>12} {:>10.3}",
+            "{:<14} {:>6} {:>22.15e} {:>11.3e} {:>12} {:>12} {:>10.3}",
             v.to_string(),
             r.iterations.len() - 1,
             r.last().cost,
             r.last().defect_sum,
             rate,
+            rate_eq16,
             total
         )?;
     }
@@ -304,6 +331,9 @@ const COLORS: [RGBColor; 6] = [
     RGBColor(255, 127, 14),
     RGBColor(23, 190, 207),
 ];
+
+/// Iterations of the reference run that eq. (16) measures against (reaches round-off on the 1-D example).
+const REFERENCE_ITERATIONS: usize = 200;
 
 type PlotResult = Result<(), Box<dyn std::error::Error>>;
 
