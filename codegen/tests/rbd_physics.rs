@@ -606,3 +606,110 @@ fn rnea_route_jacobians_equal_duals_through_aba() {
         }
     }
 }
+
+/// With the damper off, the exponential contact spring is conservative with potential
+/// `k / alpha_n exp(-alpha_n (z - z_offset))` per foot: HyQ dropped on the ground keeps its total
+/// energy, which checks that the contact forces act at the feet with the right sign and lever.
+#[test]
+fn energy_is_conserved_with_an_undamped_contact_spring() {
+    use gnms_codegen::rbd::{ContactParams, RobotConfig, Smoothing};
+    let d = models_dir();
+    let cfg =
+        RobotConfig::from_toml_str(&std::fs::read_to_string(d.join("hyq.toml")).unwrap()).unwrap();
+    let model = Model::from_urdf_file(d.join("hyq.urdf"), Root::Floating).unwrap();
+    let params = ContactParams {
+        frames: ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]
+            .map(String::from)
+            .to_vec(),
+        k: 5000.0,
+        d: 0.0,
+        alpha: 100.0,
+        alpha_n: 100.0,
+        z_offset: -0.02,
+        smoothing: Smoothing::Sigmoid,
+    };
+    let robot = Robot::new(
+        "hyq".into(),
+        model.clone(),
+        Some(params.clone()),
+        cfg.robot.state_joint_order.as_deref(),
+        None,
+    )
+    .unwrap();
+    let nx = robot.nx();
+    let mut x = vec![0.0; nx];
+    let legs = [
+        [-0.2, 0.75, -1.5],
+        [-0.2, 0.75, -1.5],
+        [-0.2, -0.75, 1.5],
+        [-0.2, -0.75, 1.5],
+    ];
+    for (l, j) in legs.iter().enumerate() {
+        x[6 + 3 * l..9 + 3 * l].copy_from_slice(j);
+    }
+    x[0] = 0.05;
+    x[5] = 0.58;
+    x[23] = -1.0; // falling
+    let mut data = Data::<f64>::new(&model);
+    let feet: Vec<usize> = params
+        .frames
+        .iter()
+        .map(|f| model.frame_id(f).unwrap())
+        .collect();
+    let total = |x: &[f64], data: &mut Data<f64>| {
+        let (q, v) = robot.state_to_pinocchio(x).unwrap();
+        let e = energy(&model, data, &q, &v);
+        forward_kinematics(&model, data, &q, &v).unwrap();
+        let spring: f64 = feet
+            .iter()
+            .map(|&f| {
+                let z = data.frame_position(&model, f)[2];
+                params.k / params.alpha_n * (-params.alpha_n * (z - params.z_offset)).exp()
+            })
+            .sum();
+        (e + spring, spring)
+    };
+    let (e0, _) = total(&x, &mut data);
+    let mut ws = robot.workspace::<f64>();
+    let u = vec![0.0; robot.nu()];
+    let dt = 5e-5;
+    let (mut k1, mut k2, mut k3, mut k4, mut y) = (
+        vec![0.0; nx],
+        vec![0.0; nx],
+        vec![0.0; nx],
+        vec![0.0; nx],
+        vec![0.0; nx],
+    );
+    let mut max_spring: f64 = 0.0;
+    for step in 0..3000 {
+        robot.eval_with(&mut ws, &x, &u, &mut k1).unwrap();
+        for i in 0..nx {
+            y[i] = x[i] + 0.5 * dt * k1[i];
+        }
+        robot.eval_with(&mut ws, &y, &u, &mut k2).unwrap();
+        for i in 0..nx {
+            y[i] = x[i] + 0.5 * dt * k2[i];
+        }
+        robot.eval_with(&mut ws, &y, &u, &mut k3).unwrap();
+        for i in 0..nx {
+            y[i] = x[i] + dt * k3[i];
+        }
+        robot.eval_with(&mut ws, &y, &u, &mut k4).unwrap();
+        for i in 0..nx {
+            x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+        if step % 10 == 0 {
+            max_spring = max_spring.max(total(&x, &mut data).1);
+        }
+    }
+    let (e1, _) = total(&x, &mut data);
+    println!("energy {e0} -> {e1}, largest spring energy {max_spring} J");
+    assert!(
+        max_spring > 20.0,
+        "the feet never pressed into the ground ({max_spring} J)"
+    );
+    assert!(
+        (e1 - e0).abs() < 1e-6 * e0.abs().max(max_spring),
+        "energy drifted from {e0} to {e1}"
+    );
+}
