@@ -69,7 +69,8 @@ impl<T: Scalar> Data<T> {
         }
     }
 
-    /// World placement of a frame (after [`forward_kinematics`] or [`kinematics`]).
+    /// World placement of a frame (after [`forward_kinematics`] or [`kinematics`]). Frame indices
+    /// come from [`Model::frame_id`] of the model this `Data` was built for.
     pub fn frame_placement(&self, model: &Model, frame: usize) -> Transform<T> {
         let f = &model.frames[frame];
         let local = Transform::lift(&f.placement);
