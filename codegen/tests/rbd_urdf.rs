@@ -378,3 +378,33 @@ fn third_party_hyq_urdf_matches_ours_if_present() {
         );
     }
 }
+
+/// Edge cases: a single free body falls with gravity seen in its own frame; a robot with no moving
+/// joint and a fixed root has no coordinates at all.
+#[test]
+fn a_single_free_body_falls_and_an_immobile_robot_has_no_coordinates() {
+    let text = robot(&[link("body", 2.0)]);
+    let m = Model::from_urdf_str(&text, Root::Floating).unwrap();
+    assert_eq!((m.nq(), m.nv(), m.n_joints()), (7, 6, 0));
+    let mut data = Data::<f64>::new(&m);
+    // Rotation of 90 degrees about x: quaternion (sin 45, 0, 0, cos 45); R^T g = (0, -9.81, 0).
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let q = [0.3, -0.1, 2.0, h, 0.0, 0.0, h];
+    let ddq = aba(&m, &mut data, &q, &[0.0; 6], &[0.0; 6])
+        .unwrap()
+        .to_vec();
+    let want = [0.0, -9.81, 0.0, 0.0, 0.0, 0.0];
+    for k in 0..6 {
+        assert!((ddq[k] - want[k]).abs() < 1e-12, "{ddq:?}");
+    }
+    let r = Robot::new("b".into(), m, None, None, None).unwrap();
+    assert_eq!((r.nx(), r.nu()), (12, 0));
+
+    let fixed = Model::from_urdf_str(&text, Root::Fixed).unwrap();
+    assert_eq!((fixed.nq(), fixed.nv()), (0, 0));
+    let mut data = Data::<f64>::new(&fixed);
+    assert!(aba(&fixed, &mut data, &[], &[], &[]).unwrap().is_empty());
+    let mut out = [0.0; 0];
+    let r = Robot::new("b".into(), fixed, None, None, None).unwrap();
+    r.eval(&[], &[], &mut out);
+}
