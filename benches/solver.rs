@@ -1,11 +1,12 @@
 //! Criterion benchmarks of the solver.
 //!
 //! - `scalar_iteration/<variant>`: one full-step iteration of Alg. 1 from the shared initial guess of the
-//!   paper's 1-D example (N = 300), per variant (iLQR, GNMS, GNMS(5), iLQR-GNMS(5)): sensitivities, quadratisation, backward and forward sweeps,
-//!   rollout of the M intervals and cost. The initial rollout is not timed.
+//!   paper's 1-D example (N = 300), per variant (iLQR, GNMS, GNMS(5), iLQR-GNMS(5)): sensitivities,
+//!   quadratisation, backward and forward sweeps, rollout of the M intervals and cost. The initial
+//!   rollout is not timed.
 //! - `synthetic_36x12`: a linear system with NX = 36, NU = 12 (the size of HyQ), N = 125: the Riccati
 //!   backward sweep alone, the forward sweep, and one full GNMS iteration (RK4 with exact sensitivities)
-//!   with 1 and 2 threads.
+//!   with 1 and 2 threads; before it, the mean time of each phase of that iteration is printed.
 //!
 //! Run with `cargo bench --bench solver`.
 
@@ -171,12 +172,50 @@ fn synthetic(c: &mut Criterion) {
             ..Settings::default()
         };
         let mut solver = Solver::new(problem, settings).unwrap();
+        print_phases(&mut solver, &guess, threads);
         g.bench_function(
             BenchmarkId::new("gnms_iteration_N125_threads", threads),
             |b| b.iter_custom(|iters| time_iterations(&mut solver, &guess, iters)),
         );
     }
     g.finish();
+}
+
+/// Mean per-phase times of 20 first iterations, from the solver's own records: where an iteration of the
+/// 36x12 system spends its time.
+fn print_phases<D, C>(
+    solver: &mut Solver<D, C, NX, NU>,
+    guess: &InitialGuess<NX, NU>,
+    threads: usize,
+) where
+    D: gnms::solver::DiscreteDynamics<NX, NU>,
+    C: gnms::solver::Cost<NX, NU>,
+{
+    let runs = 20;
+    let mut sum = [0.0f64; 6];
+    for _ in 0..runs {
+        solver.initialize(guess).unwrap();
+        if let gnms::solver::IterationOutcome::Continue(r)
+        | gnms::solver::IterationOutcome::Converged(r) = solver.iterate().unwrap()
+        {
+            let t = r.times;
+            for (s, v) in sum.iter_mut().zip([
+                t.sensitivities_ms,
+                t.quadratisation_ms,
+                t.backward_ms,
+                t.forward_ms,
+                t.rollout_ms,
+                r.time_ms,
+            ]) {
+                *s += v / runs as f64;
+            }
+        }
+    }
+    eprintln!(
+        "36x12 N=125 GNMS iteration, {threads} thread(s), mean ms: sensitivities {:.3}, quadratisation {:.3}, \
+         backward {:.3}, forward {:.3}, rollout {:.3}, total {:.3}",
+        sum[0], sum[1], sum[2], sum[3], sum[4], sum[5]
+    );
 }
 
 criterion_group!(benches, scalar_iteration, synthetic);

@@ -495,6 +495,8 @@ where
         guess: &InitialGuess<NX, NU>,
     ) -> Result<IterationRecord, SolverError> {
         let start = Instant::now();
+        // A failed initialisation must not leave a previous solve's iterate looking current.
+        self.state = None;
         let n = self.problem.stages;
         check_len("x guess", guess.x.len(), n + 1)?;
         check_len("u guess", guess.u.len(), n)?;
