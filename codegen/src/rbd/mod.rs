@@ -99,6 +99,15 @@
 //! `½ (-αz)/(1+|αz|) + ½`; plus `F_z += k e^{-α_n (z - z_offset)}` if `α_n > 0`, else
 //! `F_z += k max(z_offset - z, 0)` (written branch-free with `abs`).
 
+//!
+//! # Derivatives and code size (measured by the tests in `codegen/tests/rbd_trace.rs`)
+//!
+//! Traced HyQ (`models/hyq.toml`, contact on, rotations snapped at 1e-9), live operations after
+//! folding: f alone 5.2k; f + A_c + B_c by num-dual duals through ABA 57.9k; by
+//! [`Robot::eval_jacobians_with`] (duals through RNEA, `M` by CRBA, LTL solves) 43.1k. Without
+//! snapping: 6.6k, 71.1k and 48.6k. A world-frame RNEA was tried for the duals and recorded about
+//! twice as many operations, so the body-frame passes stay.
+
 mod algorithms;
 mod batch;
 mod contact;
