@@ -355,9 +355,9 @@ mod tests {
 
     #[test]
     fn rk4_is_fourth_order_and_euler_first_order_on_a_linear_flow() {
-        let lambda = -2.0;
+        let lambda: f64 = -2.0;
         let dt = 0.5;
-        let exact = (lambda * dt as f64).exp();
+        let exact = (lambda * dt).exp();
         let err = |scheme, substeps| {
             let d = Integrated::new(
                 Linear1(lambda),

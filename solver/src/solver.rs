@@ -426,15 +426,19 @@ where
         &self.partition
     }
 
-    /// Current states, controls and defects.
-    pub fn current(
-        &self,
-    ) -> (
-        &[SVector<f64, NX>],
-        &[SVector<f64, NU>],
-        &[SVector<f64, NX>],
-    ) {
-        (&self.ws.x, &self.ws.u, &self.ws.lq.d)
+    /// Current states x_0..x_N (for stepping with [`Self::iterate`] by hand).
+    pub fn x(&self) -> &[SVector<f64, NX>] {
+        &self.ws.x
+    }
+
+    /// Current controls u_0..u_{N-1}.
+    pub fn u(&self) -> &[SVector<f64, NU>] {
+        &self.ws.u
+    }
+
+    /// Current defects d_0..d_{N-1}.
+    pub fn defects(&self) -> &[SVector<f64, NX>] {
+        &self.ws.lq.d
     }
 
     /// Runs Algorithm 1 from `guess` until a stopping test holds.

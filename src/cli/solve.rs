@@ -335,6 +335,9 @@ const COLORS: [RGBColor; 6] = [
 /// Iterations of the reference run that eq. (16) measures against (reaches round-off on the 1-D example).
 const REFERENCE_ITERATIONS: usize = 200;
 
+/// A plotted line: label, colour, points.
+type Series = (String, RGBColor, Vec<(f64, f64)>);
+
 type PlotResult = Result<(), Box<dyn std::error::Error>>;
 
 /// Fig. 2 of the paper: state, control and defects after the first iteration of each variant, with the
@@ -354,7 +357,6 @@ fn plot(
     let solution = &results[0];
     let first = |r: &SolveResult<1, 1>| r.iterates.get(1).or(r.iterates.last()).cloned();
 
-    // Series as (label, color, points, dashed).
     let range = |series: &[Vec<(f64, f64)>]| {
         let (lo, hi) = series.iter().flatten().fold(
             (f64::INFINITY, f64::NEG_INFINITY),
@@ -374,7 +376,7 @@ fn plot(
             .iter()
             .zip([("state x", 0), ("control u", 1), ("defects d_n", 2)])
     {
-        let mut series: Vec<(String, RGBColor, Vec<(f64, f64)>)> = Vec::new();
+        let mut series: Vec<Series> = Vec::new();
         for (k, (v, r)) in variants.iter().zip(results).enumerate() {
             if let Some(it) = first(r) {
                 let pts: Vec<(f64, f64)> = match which {
