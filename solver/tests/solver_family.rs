@@ -647,3 +647,71 @@ fn contraction_estimates_recover_a_known_linear_rate() {
     assert!((r.contraction_rate_to(&u_star).unwrap() - c).abs() < 1e-8);
     assert_eq!(r.contraction_rate_to(&u_star[..2]), None);
 }
+
+/// HyQ-sized dimensions (NX = 36, NU = 12) run through the whole solver on two threads (the big per-stage
+/// matrices live on the heap, the rollout temporaries fit the pool's stacks) and still land on the dense
+/// optimum of an LQ problem in one full step.
+#[test]
+fn hyq_sized_dimensions_work_on_several_threads() {
+    const BX: usize = 36;
+    const BU: usize = 12;
+    const BN: usize = 6;
+    let mut rng = Rng(9);
+    let model = LinearModel::<BX, BU> {
+        a: rng.matrix(0.3),
+        b: rng.matrix(1.0),
+    };
+    let dynamics = Integrated::new(model, IntegratorSettings::rk4(0.01)).unwrap();
+    let cost = QuadraticTrackingCost::<BX, BU>::time_invariant(
+        BN,
+        0.01,
+        rng.matrix(1.0),
+        rng.matrix(1.0),
+        SMatrix::identity(),
+        SMatrix::identity(),
+        rng.matrix(1.0),
+        SMatrix::identity() * 10.0,
+    )
+    .unwrap();
+    let x0: SVector<f64, BX> = rng.matrix(1.0);
+    let mut lq = LqProblem::<BX, BU>::zeros(BN);
+    for k in 0..BN {
+        use gnms_solver::DiscreteDynamics;
+        dynamics.step_with_sensitivities(
+            k,
+            &SVector::zeros(),
+            &SVector::zeros(),
+            &mut lq.a[k],
+            &mut lq.b[k],
+        );
+        cost.stage_quadratic(k, &SVector::zeros(), &SVector::zeros(), &mut lq.stage[k]);
+    }
+    cost.terminal_quadratic(&SVector::zeros(), &mut lq.terminal);
+    let (_, u_opt) = dense_kkt(&lq, &x0);
+    let guess = InitialGuess::<BX, BU> {
+        x: (0..=BN).map(|_| rng.matrix(1.0)).collect(),
+        u: vec![SVector::zeros(); BN],
+        feedback: None,
+    };
+    for v in [Variant::gnms(), Variant::ilqr_gnms(2)] {
+        let problem = Problem {
+            dynamics: dynamics.clone(),
+            cost: cost.clone(),
+            x0,
+            stages: BN,
+        };
+        let r = run(
+            problem,
+            Settings {
+                threads: 2,
+                ..full_step(v, 1)
+            },
+            &guess,
+        );
+        assert!(
+            rel_diff(&r.u, &u_opt) < 1e-9,
+            "{v}: {:e}",
+            rel_diff(&r.u, &u_opt)
+        );
+    }
+}
