@@ -153,7 +153,26 @@ fn rnea_route_traces_and_is_smaller_than_duals_through_aba() {
     })
     .unwrap();
     assert_eq!(graph.frozen_comparisons(), 0);
-    let aba_route = trace_f_jac(&robot, &point, Seeding::Chunks16).unwrap();
+    // The generator takes the robot's own route...
+    let generated = trace_f_jac(&robot, &point, Seeding::Chunks16).unwrap();
+    assert_eq!(generated.op_count(), graph.op_count());
+    // ...and would otherwise push duals through ABA (`eval`).
+    struct ThroughAba<'a>(&'a Robot);
+    impl GenericModel for ThroughAba<'_> {
+        fn name(&self) -> &str {
+            self.0.name()
+        }
+        fn nx(&self) -> usize {
+            self.0.nx()
+        }
+        fn nu(&self) -> usize {
+            self.0.nu()
+        }
+        fn eval<T: gnms_codegen::Scalar>(&self, x: &[T], u: &[T], xdot: &mut [T]) {
+            self.0.eval(x, u, xdot)
+        }
+    }
+    let aba_route = trace_f_jac(&ThroughAba(&robot), &point, Seeding::Chunks16).unwrap();
     println!(
         "HyQ f + A_c + B_c: {} operations by the RNEA route, {} by duals through ABA",
         graph.op_count(),

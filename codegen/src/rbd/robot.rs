@@ -574,6 +574,25 @@ impl GenericModel for Robot {
             }
         }
     }
+    /// The inverse-dynamics route, [`Robot::eval_jacobians_with`] (fewer traced operations than
+    /// duals through ABA). A dimension mismatch is logged and leaves NaN.
+    fn eval_jacobians<T: Scalar>(
+        &self,
+        x: &[T],
+        u: &[T],
+        xdot: &mut [T],
+        a_c: &mut [T],
+        b_c: &mut [T],
+    ) -> bool {
+        let mut jw = self.jacobian_workspace::<T>();
+        if let Err(e) = self.eval_jacobians_with(&mut jw, x, u, xdot, a_c, b_c) {
+            log::error!("{}: {e}", self.name);
+            for v in xdot.iter_mut().chain(a_c.iter_mut()).chain(b_c.iter_mut()) {
+                *v = c(f64::NAN);
+            }
+        }
+        true
+    }
 }
 
 /// `R = Rx(a) Ry(b) Rz(c)`, kindr's `EulerAnglesXyz` (ct's base orientation).
