@@ -74,11 +74,18 @@ pub fn trace_f_jac<M: GenericModel>(
         if let Some(out) = provided(model, inputs) {
             return out;
         }
-        match seeding {
+        let mut out = match seeding {
             Seeding::Columns => columns(model, inputs),
             Seeding::Chunks8 => chunks::<8, M>(model, inputs),
             Seeding::Chunks16 => chunks::<16, M>(model, inputs),
-        }
+        };
+        // f itself from a plain pass, not from the duals' real parts: num-dual divides by multiplying
+        // with a reciprocal, so the real parts can differ from `eval` on f64 in the last bit. With this,
+        // `f_jac`'s f is bit for bit `f` (and the generic f64 code); the pass shares all else.
+        let mut f = vec![Tracer::constant(0.0); nx];
+        model.eval(&inputs[..nx], &inputs[nx..], &mut f);
+        out[..nx].copy_from_slice(&f);
+        out
     })
 }
 

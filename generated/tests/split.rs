@@ -30,7 +30,10 @@ fn split_functions_match_unsplit_ones_bit_for_bit() {
         assert_eq!(f1, f2);
         let (mut a1, mut b1, mut a2, mut b2) =
             ([[0.0; 4]; 4], [[0.0; 4]; 1], [[9.0; 4]; 4], [[9.0; 4]; 1]);
+        let f_alone = f1;
         cartpole::f_jac(&x, &u, &mut f1, &mut a1, &mut b1);
+        // f_jac's f is f, bit for bit (so a step with and without sensitivities lands on one state).
+        assert_eq!(f1, f_alone);
         cartpole_split::f_jac(&x, &u, &mut f2, &mut a2, &mut b2);
         assert_eq!((f1, a1, b1), (f2, a2, b2));
         let (mut a3, mut b3) = ([[7.0; 4]; 4], [[7.0; 4]; 1]);
