@@ -8,7 +8,7 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use gnms_solver::cost::{StageQuadratic, TerminalQuadratic};
 use gnms_solver::kernels::{self, Accum, Isa, StageInput, StageOutput};
-use gnms_solver::lq::{backward_sweep, LqProblem, LqSolution};
+use gnms_solver::lq::{backward_sweep, factor_regularised, LqProblem, LqSolution};
 use nalgebra::{SMatrix, SVector};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -260,12 +260,49 @@ fn per_stage(iters: u64, stages: usize, mut sweep: impl FnMut()) -> Duration {
         .mul_f64(iters as f64 / (sweeps * stages as u64) as f64)
 }
 
+/// The backward sweep with nalgebra's plain operators (the form `lq::backward_sweep` had before it
+/// called the kernels), as the baseline of the whole-stage comparison.
+fn nalgebra_sweep(p: &LqProblem<NX, NU>, sol: &mut LqSolution<NX, NU>) {
+    let n_stages = p.stages();
+    sol.value_hess[n_stages] = p.terminal.hess_xx;
+    sol.value_grad[n_stages] = p.terminal.q_x;
+    for n in (0..n_stages).rev() {
+        let (a, b, d, c) = (&p.a[n], &p.b[n], &p.d[n], &p.stage[n]);
+        let s_next = sol.value_hess[n + 1];
+        let sv_next = sol.value_grad[n + 1] + s_next * d;
+        let bt_s = b.transpose() * s_next;
+        let h = c.q_u + b.tr_mul(&sv_next);
+        let g = c.hess_ux + bt_s * a;
+        let hm = c.hess_uu + bt_s * b;
+        let hm = (hm + hm.transpose()) * 0.5;
+        let (chol, _) = factor_regularised(&hm).unwrap();
+        let l = -chol.solve(&h);
+        let gain = -chol.solve(&g);
+        let lt_g = gain.tr_mul(&g);
+        let s = c.hess_xx
+            + a.tr_mul(&(s_next * a))
+            + gain.tr_mul(&(hm * gain))
+            + lt_g
+            + lt_g.transpose();
+        sol.value_hess[n] = (s + s.transpose()) * 0.5;
+        sol.value_grad[n] = c.q_x + a.tr_mul(&sv_next) + g.tr_mul(&l) + gain.tr_mul(&(h + hm * l));
+        sol.ff[n] = l;
+        sol.gain[n] = gain;
+    }
+}
+
 fn stage(c: &mut Criterion) {
     const STAGES: usize = 16;
     let p = problem(STAGES);
     let mut g = c.benchmark_group("riccati_stage_36_12");
     g.throughput(Throughput::Elements(kernels::stage_flops(NX, NU) as u64));
-    g.bench_function("lq_backward_sweep_nalgebra", |bn| {
+    g.bench_function("nalgebra", |bn| {
+        let mut sol = LqSolution::<NX, NU>::zeros(STAGES);
+        bn.iter_custom(|iters| {
+            per_stage(iters, STAGES, || nalgebra_sweep(black_box(&p), &mut sol))
+        });
+    });
+    g.bench_function("lq_backward_sweep", |bn| {
         let mut sol = LqSolution::<NX, NU>::zeros(STAGES);
         bn.iter_custom(|iters| {
             per_stage(iters, STAGES, || {

@@ -145,7 +145,9 @@ fn block<
     }
 }
 
-/// One block column: rows 0..rows (rows <= M) in blocks of MR, then tails of 8, 4 and 1 rows.
+/// One block column: rows 0..rows (rows <= M) in blocks of MR, then tails of 16, 8, 4 and 1 rows.
+/// The tails after the 16s run at most once each, written as `if` so that LLVM does not hoist the
+/// broadcasts of B out of a loop and spill them.
 #[inline(always)]
 fn block_column<
     const M: usize,
@@ -167,11 +169,15 @@ fn block_column<
         block::<M, K, N, MR, NR, FMA>(a, b, c, i0, j0, accum);
         i0 += MR;
     }
-    while i0 + 8 <= rows {
+    while i0 + 16 <= rows {
+        block::<M, K, N, 16, NR, FMA>(a, b, c, i0, j0, accum);
+        i0 += 16;
+    }
+    if i0 + 8 <= rows {
         block::<M, K, N, 8, NR, FMA>(a, b, c, i0, j0, accum);
         i0 += 8;
     }
-    while i0 + 4 <= rows {
+    if i0 + 4 <= rows {
         block::<M, K, N, 4, NR, FMA>(a, b, c, i0, j0, accum);
         i0 += 4;
     }
@@ -181,10 +187,11 @@ fn block_column<
     }
 }
 
-/// C (+)= A * Bop over all of C, or, with `upper`, over the blocks that touch the upper triangle
-/// (the caller mirrors it). Column blocks of NR, then single columns.
+/// C (+)= A * Bop with the register block (MR, NR), over all of C or, with `upper`, over the row
+/// panels of MR rows that reach the upper triangle (row panel <= column; the caller mirrors). With
+/// the rows rounded up to whole panels the upper product runs entirely in the full-size block.
 #[inline(always)]
-fn product<
+fn product_blocked<
     const M: usize,
     const K: usize,
     const N: usize,
@@ -198,15 +205,56 @@ fn product<
     accum: Accum,
     upper: bool,
 ) {
-    let rows = |last_col: usize| if upper { M.min(last_col + 1) } else { M };
+    let rows = |last_col: usize| {
+        if upper {
+            M.min((last_col / MR + 1) * MR)
+        } else {
+            M
+        }
+    };
     let mut j0 = 0;
     while j0 + NR <= N {
         block_column::<M, K, N, MR, NR, FMA>(a, b, c, j0, rows(j0 + NR - 1), accum);
         j0 += NR;
     }
+    if NR > 4 && j0 + 4 <= N {
+        block_column::<M, K, N, MR, 4, FMA>(a, b, c, j0, rows(j0 + 3), accum);
+        j0 += 4;
+    }
     while j0 < N {
         block_column::<M, K, N, MR, 1, FMA>(a, b, c, j0, rows(j0), accum);
         j0 += 1;
+    }
+}
+
+/// Chooses the register block for the variant (W doubles per vector register) and the shape. The
+/// conditions are constants after monomorphisation, so only the chosen branch is kept.
+///
+/// - AVX-512 (W = 8, 32 registers): 24 x 4 (12 accumulators, 3 loads and 4 broadcasts per 12
+///   FMAs); 12 x 8 (zmm + ymm per column, 16 accumulators) for 12-row multiples and for symmetric
+///   products, whose 12-row panels leave 6 of 9 blocks at 36 x 36. Blocks with more than about 100
+///   accumulator entries (36 x 4, 12 x 12) are not fully unrolled by LLVM and fall back to scalar
+///   code in memory, so the blocks stay at 96 entries.
+/// - AVX2 (W = 4, 16 registers): 12 x 4 (12 accumulators, 3 loads, 4 broadcasts per 12 FMAs).
+/// - Baseline SSE2 (W = 2, 16 registers): 4 x 4.
+#[inline(always)]
+fn product<const M: usize, const K: usize, const N: usize, const W: usize, const FMA: bool>(
+    a: &[[f64; M]; K],
+    b: &impl Right,
+    c: &mut [[f64; M]; N],
+    accum: Accum,
+    upper: bool,
+) {
+    if W >= 8 {
+        if M % 24 != 0 && (M % 12 == 0 || upper) {
+            product_blocked::<M, K, N, 12, 8, FMA>(a, b, c, accum, upper)
+        } else {
+            product_blocked::<M, K, N, 24, 4, FMA>(a, b, c, accum, upper)
+        }
+    } else if W >= 4 {
+        product_blocked::<M, K, N, 12, 4, FMA>(a, b, c, accum, upper)
+    } else {
+        product_blocked::<M, K, N, 4, 4, FMA>(a, b, c, accum, upper)
     }
 }
 
@@ -248,7 +296,8 @@ fn gemv<const M: usize, const N: usize, const FMA: bool>(
     }
 }
 
-/// Lower Cholesky factor of the symmetric H (only its lower triangle is read) into `l`, and the
+/// Lower Cholesky factor of the symmetric H (only its lower triangle is used) into `l` (upper part
+/// zeroed), and the
 /// reciprocals of its diagonal into `inv_diag`. Fails exactly where nalgebra's `Cholesky::new` does:
 /// at the first pivot that is not > 0 (zero, negative or NaN).
 #[inline(always)]
@@ -257,28 +306,32 @@ fn cholesky_lower<const N: usize, const FMA: bool>(
     l: &mut [[f64; N]; N],
     inv_diag: &mut [f64; N],
 ) -> bool {
-    *l = *h;
+    // Left-looking, column j summed in a local array over all rows (full-length vector operations;
+    // the rows above the diagonal are discarded), so that no column of `l` is written while others
+    // are read.
     for j in 0..N {
-        // Right-looking: column j has received all updates from columns < j.
-        let d = l[j][j];
+        let mut acc = h[j];
+        for lk in l.iter().take(j) {
+            let f = -lk[j];
+            for i in 0..N {
+                acc[i] = madd::<FMA>(acc[i], lk[i], f);
+            }
+        }
+        let d = acc[j];
         if !(d > 0.0) {
             return false;
         }
         let r = d.sqrt();
         let inv = 1.0 / r;
         inv_diag[j] = inv;
-        l[j][j] = r;
-        for i in j + 1..N {
-            l[j][i] *= inv;
-        }
-        let (done, rest) = l.split_at_mut(j + 1);
-        let cj = &done[j];
-        for (kk, ck) in rest.iter_mut().enumerate() {
-            let k = j + 1 + kk;
-            let f = cj[k];
-            for i in k..N {
-                ck[i] = madd::<FMA>(ck[i], -cj[i], f);
-            }
+        for (i, v) in l[j].iter_mut().enumerate() {
+            *v = if i < j {
+                0.0
+            } else if i == j {
+                r
+            } else {
+                acc[i] * inv
+            };
         }
     }
     true
@@ -294,40 +347,36 @@ fn neg_solve_right<const R: usize, const N: usize, const FMA: bool>(
     y: &[[f64; R]; N],
     x: &mut [[f64; R]; N],
 ) {
-    // Z L^T = Y: column i of Z is (Y_i - sum_{k<i} L(i,k) Z_k) / L(i,i).
+    // Z L^T = Y: column i of Z is (Y_i - sum_{k<i} L(i,k) Z_k) / L(i,i). Each column is summed in
+    // a local array: a column of `x` written while other columns of `x` are read would make LLVM
+    // assume aliasing and keep the axpys scalar.
     for i in 0..N {
-        let (done, rest) = x.split_at_mut(i);
-        let xi = &mut rest[0];
-        *xi = y[i];
-        for (k, xk) in done.iter().enumerate() {
+        let mut acc = y[i];
+        for (k, xk) in x.iter().enumerate().take(i) {
             let f = -l[k][i];
             for r in 0..R {
-                xi[r] = madd::<FMA>(xi[r], xk[r], f);
+                acc[r] = madd::<FMA>(acc[r], xk[r], f);
             }
         }
         let s = inv_diag[i];
-        for v in xi.iter_mut() {
-            *v *= s;
+        for (v, a) in x[i].iter_mut().zip(&acc) {
+            *v = a * s;
         }
     }
-    // X L = Z, then negate: column i of X is (Z_i - sum_{k>i} L(k,i) X_k) / L(i,i).
+    // X L = Z, then negate: column i of X is -(Z_i - sum_{k>i} L(k,i) X_k) / L(i,i) for the
+    // unnegated X, i.e. with the negated columns already stored, Z_i * (-1/L(i,i)) - sum ... .
     for i in (0..N).rev() {
-        let (head, tail) = x.split_at_mut(i + 1);
-        let xi = &mut head[i];
-        for (kk, xk) in tail.iter().enumerate() {
-            let f = -l[i][i + 1 + kk];
+        let mut acc = x[i];
+        for (k, xk) in x.iter().enumerate().skip(i + 1) {
+            // x[k] already holds -X_k, so adding L(k,i) (-X_k) subtracts L(k,i) X_k.
+            let f = l[i][k];
             for r in 0..R {
-                xi[r] = madd::<FMA>(xi[r], xk[r], f);
+                acc[r] = madd::<FMA>(acc[r], xk[r], f);
             }
         }
-        let s = inv_diag[i];
-        for v in xi.iter_mut() {
-            *v *= s;
-        }
-    }
-    for xi in x.iter_mut() {
-        for v in xi.iter_mut() {
-            *v = -*v;
+        let s = -inv_diag[i];
+        for (v, a) in x[i].iter_mut().zip(&acc) {
+            *v = a * s;
         }
     }
 }
@@ -397,13 +446,7 @@ pub struct NonFiniteH;
 /// so S comes out exactly symmetric. The gain is solved in transposed form (L' = -G' H^{-1}, whose
 /// substitutions vectorise over NX) because L' is the left factor of both S-terms.
 #[inline(always)]
-fn stage_body<
-    const NX: usize,
-    const NU: usize,
-    const MR: usize,
-    const NR: usize,
-    const FMA: bool,
->(
+fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>(
     inp: &StageInput<'_, NX, NU>,
     out: StageOutput<'_, NX, NU>,
 ) -> Result<bool, NonFiniteH> {
@@ -420,13 +463,13 @@ fn stage_body<
     let mut bt = [[0.0; NU]; NX];
     transpose_into(b, &mut bt);
     let mut u = [[0.0; NU]; NX];
-    product::<NU, NX, NX, MR, NR, FMA>(&bt, &Plain(s_next), &mut u, Accum::Set, false);
+    product::<NU, NX, NX, W, FMA>(&bt, &Plain(s_next), &mut u, Accum::Set, false);
 
     // G = P + U A; H = sym(R + U B).
     let mut g = c.hess_ux.data.0;
-    product::<NU, NX, NX, MR, NR, FMA>(&u, &Plain(a), &mut g, Accum::Add, false);
+    product::<NU, NX, NX, W, FMA>(&u, &Plain(a), &mut g, Accum::Add, false);
     let mut hb = c.hess_uu.data.0;
-    product::<NU, NX, NU, MR, NR, FMA>(&u, &Plain(b), &mut hb, Accum::Add, false);
+    product::<NU, NX, NU, W, FMA>(&u, &Plain(b), &mut hb, Accum::Add, false);
     let mut hm = [[0.0; NU]; NU];
     for j in 0..NU {
         for i in 0..NU {
@@ -453,11 +496,11 @@ fn stage_body<
 
     // K' = L' H + G' = (H L + G)'.
     let mut kt = gt;
-    product::<NX, NU, NU, MR, NR, FMA>(&lt, &Plain(&hm), &mut kt, Accum::Add, false);
+    product::<NX, NU, NU, W, FMA>(&lt, &Plain(&hm), &mut kt, Accum::Add, false);
 
     // S = sym(Q) + A'(S'A) + L'K + G'L on the upper triangle, then mirrored.
     let mut t = [[0.0; NX]; NX];
-    product::<NX, NX, NX, MR, NR, FMA>(s_next, &Plain(a), &mut t, Accum::Set, false);
+    product::<NX, NX, NX, W, FMA>(s_next, &Plain(a), &mut t, Accum::Set, false);
     let mut at = [[0.0; NX]; NX];
     transpose_into(a, &mut at);
     let q = &c.hess_xx.data.0;
@@ -467,10 +510,10 @@ fn stage_body<
             s[j][i] = 0.5 * (q[j][i] + q[i][j]);
         }
     }
-    product::<NX, NX, NX, MR, NR, FMA>(&at, &Plain(&t), s, Accum::Add, true);
+    product::<NX, NX, NX, W, FMA>(&at, &Plain(&t), s, Accum::Add, true);
     // L'K = L' (K')' and G'L = G' (L')': products with a transposed right factor.
-    product::<NX, NU, NX, MR, NR, FMA>(&lt, &Transposed(&kt), s, Accum::Add, true);
-    product::<NX, NU, NX, MR, NR, FMA>(&gt, &Transposed(&lt), s, Accum::Add, true);
+    product::<NX, NU, NX, W, FMA>(&lt, &Transposed(&kt), s, Accum::Add, true);
+    product::<NX, NU, NX, W, FMA>(&gt, &Transposed(&lt), s, Accum::Add, true);
     mirror_upper(s);
 
     // s = q_x + A' sv + G' l + L'(h + H l).
@@ -487,10 +530,10 @@ fn stage_body<
     Ok(shifted)
 }
 
-/// Register blocks per variant (rows MR x columns NR of C held in registers): sized so that the
-/// accumulators plus one column slice of A fit the register file (16 for SSE2/AVX2, 32 for AVX-512).
+/// The compiled variants: name, doubles per vector register (selects the register blocks, see
+/// `product`), whether FMA is used, and the target features the functions are compiled with.
 macro_rules! variant {
-    ($name:ident, $mr:literal, $nr:literal, $fma:literal $(, $feat:literal)?) => {
+    ($name:ident, $w:literal, $fma:literal $(, $feat:literal)?) => {
         mod $name {
             use super::*;
 
@@ -502,7 +545,7 @@ macro_rules! variant {
                 accum: Accum,
                 upper: bool,
             ) {
-                product::<M, K, N, $mr, $nr, $fma>(a, &Plain(b), c, accum, upper)
+                product::<M, K, N, $w, $fma>(a, &Plain(b), c, accum, upper)
             }
 
             $(#[target_feature(enable = $feat)])?
@@ -513,7 +556,7 @@ macro_rules! variant {
                 accum: Accum,
                 upper: bool,
             ) {
-                product::<M, K, N, $mr, $nr, $fma>(a, &Transposed(b), c, accum, upper)
+                product::<M, K, N, $w, $fma>(a, &Transposed(b), c, accum, upper)
             }
 
             $(#[target_feature(enable = $feat)])?
@@ -546,17 +589,17 @@ macro_rules! variant {
                 inp: &StageInput<'_, NX, NU>,
                 out: StageOutput<'_, NX, NU>,
             ) -> Result<bool, NonFiniteH> {
-                stage_body::<NX, NU, $mr, $nr, $fma>(inp, out)
+                stage_body::<NX, NU, $w, $fma>(inp, out)
             }
         }
     };
 }
 
-variant!(baseline, 4, 4, false);
+variant!(baseline, 2, false);
 #[cfg(target_arch = "x86_64")]
-variant!(avx2, 12, 4, true, "avx2,fma");
+variant!(avx2, 4, true, "avx2,fma");
 #[cfg(target_arch = "x86_64")]
-variant!(avx512, 24, 4, true, "avx512f,avx2,fma");
+variant!(avx512, 8, true, "avx512f,avx2,fma");
 
 /// Calls the variant of `$f` for `$isa`, which the caller must have obtained from [`Isa::detect`]
 /// or [`Isa::or_supported`].

@@ -1,10 +1,10 @@
 //! Every kernel against nalgebra's plain products on random matrices (relative 1e-12), in every
 //! variant this CPU can run, at the HyQ sizes and at odd sizes that exercise the block tails; the
-//! whole stage against `lq::backward_sweep` on a one-stage problem.
+//! whole stage against the same recursion written with nalgebra's plain operators.
 
 use super::*;
 use crate::cost::TerminalQuadratic;
-use crate::lq::{backward_sweep, LqProblem, LqSolution};
+use crate::lq::{factor_regularised, LqProblem};
 use proptest::prelude::*;
 
 const VARIANTS: [Isa; 3] = [Isa::Baseline, Isa::Avx2, Isa::Avx512];
@@ -164,10 +164,40 @@ fn one_stage<const NX: usize, const NU: usize>(rng: &mut Rng) -> LqProblem<NX, N
     p
 }
 
+/// The stage with nalgebra's plain operators, line by line the formulas of `stage_body` (the form
+/// `lq::backward_sweep` had before it called the kernels): S, s, l, L and whether H was shifted.
+#[allow(clippy::type_complexity)]
+fn reference_stage<const NX: usize, const NU: usize>(
+    p: &LqProblem<NX, NU>,
+) -> (
+    SMatrix<f64, NX, NX>,
+    SVector<f64, NX>,
+    SVector<f64, NU>,
+    SMatrix<f64, NU, NX>,
+    bool,
+) {
+    let (a, b, d, c) = (&p.a[0], &p.b[0], &p.d[0], &p.stage[0]);
+    let s_next = p.terminal.hess_xx;
+    let sv_next = p.terminal.q_x + s_next * d;
+    let bt_s = b.transpose() * s_next;
+    let h = c.q_u + b.tr_mul(&sv_next);
+    let g = c.hess_ux + bt_s * a;
+    let hm = c.hess_uu + bt_s * b;
+    let hm = (hm + hm.transpose()) * 0.5;
+    let (chol, shifted) = factor_regularised(&hm).unwrap();
+    let l = -chol.solve(&h);
+    let gain = -chol.solve(&g);
+    let lt_g = gain.tr_mul(&g);
+    let s =
+        c.hess_xx + a.tr_mul(&(s_next * a)) + gain.tr_mul(&(hm * gain)) + lt_g + lt_g.transpose();
+    let s = (s + s.transpose()) * 0.5;
+    let sv = c.q_x + a.tr_mul(&sv_next) + g.tr_mul(&l) + gain.tr_mul(&(h + hm * l));
+    (s, sv, l, gain, shifted)
+}
+
 fn check_stage<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, expect_shift: bool) {
-    let mut want = LqSolution::<NX, NU>::zeros(1);
-    backward_sweep(p, &mut want).unwrap();
-    assert_eq!(want.regularised, expect_shift as usize);
+    let (want_s, want_sv, want_l, want_gain, want_shift) = reference_stage(p);
+    assert_eq!(want_shift, expect_shift);
     let inp = StageInput {
         a: &p.a[0],
         b: &p.b[0],
@@ -187,17 +217,17 @@ fn check_stage<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, expect_s
         };
         let shifted = riccati_stage_with(isa, &inp, out).unwrap();
         assert_eq!(shifted, expect_shift, "{isa:?} shift");
-        // The stage's own relative accuracy: scale by the largest entry of each quantity.
-        assert_close(&s, &want.value_hess[0], &format!("{isa:?} S {NX}/{NU}"));
+        // Relative accuracy: scale by the largest entry of each quantity.
+        assert_close(&s, &want_s, &format!("{isa:?} S {NX}/{NU}"));
         assert_eq!(s, s.transpose(), "{isa:?} S symmetric");
-        assert_close(&sv, &want.value_grad[0], &format!("{isa:?} s {NX}/{NU}"));
-        assert_close(&ff, &want.ff[0], &format!("{isa:?} l {NX}/{NU}"));
-        assert_close(&gain, &want.gain[0], &format!("{isa:?} L {NX}/{NU}"));
+        assert_close(&sv, &want_sv, &format!("{isa:?} s {NX}/{NU}"));
+        assert_close(&ff, &want_l, &format!("{isa:?} l {NX}/{NU}"));
+        assert_close(&gain, &want_gain, &format!("{isa:?} L {NX}/{NU}"));
     }
 }
 
 #[test]
-fn riccati_stage_matches_lq_backward_sweep() {
+fn riccati_stage_matches_the_nalgebra_recursion() {
     let mut rng = Rng(17);
     check_stage(&one_stage::<36, 12>(&mut rng), false);
     check_stage(&one_stage::<7, 3>(&mut rng), false);
