@@ -110,6 +110,8 @@ fn block_slot(b: Block) -> usize {
     }
 }
 
+// Guards rather than float patterns: they state the IEEE comparison (-0.0 == 0.0) explicitly.
+#[allow(clippy::redundant_guards)]
 /// Emits `pub fn name(x, u, <blocks>)` computing the outputs of `graph`, which must be the outputs of
 /// `blocks` in [`Layout`] order (f, then A column-major, then B column-major).
 pub(crate) fn function(

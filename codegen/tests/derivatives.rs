@@ -92,7 +92,7 @@ fn cartpole_structural_zeros_are_constant_outputs() {
     let g = trace_f_jac(&m, &m.trace_point(), Seeding::Chunks8).unwrap();
     let layout = Layout { nx: 4, nu: 1 };
     // d p'/d theta, d p'/d p are structurally zero; d p'/d p' is the constant 1.
-    assert!(!g.output_depends_on_input(layout.a().start + 1 * 4));
+    assert!(!g.output_depends_on_input(layout.a().start + 4));
     assert!(!g.output_depends_on_input(layout.a().start));
     assert_eq!(g.eval(&[0.3; 5]).unwrap()[layout.a().start + 2 * 4], 1.0);
     // d theta''/d theta depends on the state.

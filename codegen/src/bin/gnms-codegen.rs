@@ -6,6 +6,8 @@
 //!
 //! `cargo run -p gnms-codegen --release -- --synthetic NX NU LAYERS [--split S] [--seeding columns|chunks8|chunks16] DIR`
 //!
+//! and any robot model file (`--robot models/hyq.toml DIR`), to measure a robot before shipping it.
+//!
 //! One JSON report line per model goes to standard output.
 
 use gnms_codegen::models::Synthetic;
@@ -14,12 +16,15 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 const USAGE: &str = "usage: gnms-codegen OUT_DIR
-       gnms-codegen --synthetic NX NU LAYERS [--split S] [--seeding columns|chunks8|chunks16] OUT_DIR";
+       gnms-codegen --synthetic NX NU LAYERS [--split S] [--seeding columns|chunks8|chunks16] OUT_DIR
+       gnms-codegen --robot MODEL.toml OUT_DIR";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = if args.first().map(String::as_str) == Some("--synthetic") {
         synthetic(&args[1..])
+    } else if args.first().map(String::as_str) == Some("--robot") && args.len() == 3 {
+        robot(&args[1], &args[2])
     } else if args.len() == 1 {
         let models = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models");
         gnms_codegen::shipped::generate(&models, Some(PathBuf::from(&args[0]).as_path()))
@@ -85,6 +90,16 @@ fn synthetic(args: &[String]) -> Result<Vec<gnms_codegen::ModelReport>, String> 
         .model(model)
         .split(split)
         .seeding(seeding)
+        .out_dir(out)
+        .generate()
+        .map_err(|e| e.to_string())
+}
+
+fn robot(file: &str, out: &str) -> Result<Vec<gnms_codegen::ModelReport>, String> {
+    let robot =
+        gnms_codegen::rbd::Robot::from_toml_file(file).map_err(|e| format!("{file}: {e}"))?;
+    Builder::new()
+        .model(robot)
         .out_dir(out)
         .generate()
         .map_err(|e| e.to_string())

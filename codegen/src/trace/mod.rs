@@ -215,6 +215,8 @@ impl Recorder {
         self.push(graph::Node::Unary(Unary::Neg, a))
     }
 
+    // Guards rather than float patterns: they state the IEEE comparison (-0.0 == 0.0) explicitly.
+    #[allow(clippy::redundant_guards)]
     fn binary(&mut self, op: Binary, a: Arg, b: Arg) -> Out {
         if self.simplify {
             let simplified = match op {
