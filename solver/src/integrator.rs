@@ -125,6 +125,7 @@ fn substep<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
 /// initial state and control. Each stage derivative of the scheme is differentiated by the chain rule:
 /// for k_i = f(y_i, u) with y_i = x + c_i h k_{i-1}, dk_i = A_c(y_i) dy_i + B_c(y_i) du.
 #[inline]
+#[allow(clippy::too_many_arguments)] // private helper; bundling the state would only obscure the recursion
 fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
     m: &M,
     scheme: Scheme,
@@ -133,22 +134,34 @@ fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
     h: f64,
     phi_x: &mut SMatrix<f64, NX, NX>,
     phi_u: &mut SMatrix<f64, NX, NU>,
+    first: bool,
 ) -> SVector<f64, NX> {
+    // On the first sub-step Phi_x = I and Phi_u = 0, so the first stage derivatives are A_c and B_c
+    // themselves: skipping those two products saves a quarter of the RK4 sensitivity work (and gives the
+    // same numbers, since A I = A and A 0 + B = B exactly).
+    let first_stage = |a: &SMatrix<f64, NX, NX>,
+                       b: &SMatrix<f64, NX, NU>,
+                       px: &SMatrix<f64, NX, NX>,
+                       pu: &SMatrix<f64, NX, NU>| {
+        if first {
+            (*a, *b)
+        } else {
+            (a * px, a * pu + b)
+        }
+    };
     let mut a = SMatrix::<f64, NX, NX>::zeros();
     let mut b = SMatrix::<f64, NX, NU>::zeros();
     match scheme {
         Scheme::Euler => {
             let k = m.f_jac(x, u, &mut a, &mut b);
-            let dkx = a * *phi_x;
-            let dku = a * *phi_u + b;
+            let (dkx, dku) = first_stage(&a, &b, phi_x, phi_u);
             *phi_x += dkx * h;
             *phi_u += dku * h;
             x + k * h
         }
         Scheme::Rk4 => {
             let k1 = m.f_jac(x, u, &mut a, &mut b);
-            let k1x = a * *phi_x;
-            let k1u = a * *phi_u + b;
+            let (k1x, k1u) = first_stage(&a, &b, phi_x, phi_u);
 
             let y2 = x + k1 * (0.5 * h);
             let k2 = m.f_jac(&y2, u, &mut a, &mut b);
@@ -200,8 +213,8 @@ where
                 a.fill_with_identity();
                 b.fill(0.0);
                 let mut y = *x;
-                for _ in 0..self.settings.substeps {
-                    y = substep_sens(&self.model, self.settings.scheme, &y, u, h, a, b);
+                for i in 0..self.settings.substeps {
+                    y = substep_sens(&self.model, self.settings.scheme, &y, u, h, a, b, i == 0);
                 }
                 y
             }
