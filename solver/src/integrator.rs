@@ -16,6 +16,7 @@
 //! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
 
 use crate::dynamics::{ContinuousModel, DiscreteDynamics};
+use crate::kernels::{mul_nn, Accum};
 use nalgebra::{SMatrix, SVector};
 
 /// The explicit one-step scheme used for each sub-step.
@@ -121,6 +122,42 @@ fn substep<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
     }
 }
 
+/// From this many states on, the sensitivity products go to the register-blocked kernels of
+/// [`crate::kernels`] (several times faster than nalgebra's fixed-size operators at 36 states); below it
+/// nalgebra's inlined code is faster than a dispatched call.
+const KERNEL_MIN_NX: usize = 8;
+
+/// A_c P for the state sensitivities.
+#[inline]
+fn prod_x<const NX: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    p: &SMatrix<f64, NX, NX>,
+) -> SMatrix<f64, NX, NX> {
+    if NX >= KERNEL_MIN_NX {
+        let mut c = SMatrix::zeros();
+        mul_nn(a, p, &mut c, Accum::Set);
+        c
+    } else {
+        a * p
+    }
+}
+
+/// A_c P + B_c for the control sensitivities.
+#[inline]
+fn prod_u<const NX: usize, const NU: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    p: &SMatrix<f64, NX, NU>,
+    b: &SMatrix<f64, NX, NU>,
+) -> SMatrix<f64, NX, NU> {
+    if NX >= KERNEL_MIN_NX {
+        let mut c = *b;
+        mul_nn(a, p, &mut c, Accum::Add);
+        c
+    } else {
+        a * p + b
+    }
+}
+
 /// One sub-step of the state and of the sensitivities (Phi_x, Phi_u) with respect to the interval's
 /// initial state and control. Each stage derivative of the scheme is differentiated by the chain rule:
 /// for k_i = f(y_i, u) with y_i = x + c_i h k_{i-1}, dk_i = A_c(y_i) dy_i + B_c(y_i) du.
@@ -146,7 +183,7 @@ fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
         if first {
             (*a, *b)
         } else {
-            (a * px, a * pu + b)
+            (prod_x(a, px), prod_u(a, pu, b))
         }
     };
     let mut a = SMatrix::<f64, NX, NX>::zeros();
@@ -165,18 +202,18 @@ fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
 
             let y2 = x + k1 * (0.5 * h);
             let k2 = m.f_jac(&y2, u, &mut a, &mut b);
-            let k2x = a * (*phi_x + k1x * (0.5 * h));
-            let k2u = a * (*phi_u + k1u * (0.5 * h)) + b;
+            let k2x = prod_x(&a, &(*phi_x + k1x * (0.5 * h)));
+            let k2u = prod_u(&a, &(*phi_u + k1u * (0.5 * h)), &b);
 
             let y3 = x + k2 * (0.5 * h);
             let k3 = m.f_jac(&y3, u, &mut a, &mut b);
-            let k3x = a * (*phi_x + k2x * (0.5 * h));
-            let k3u = a * (*phi_u + k2u * (0.5 * h)) + b;
+            let k3x = prod_x(&a, &(*phi_x + k2x * (0.5 * h)));
+            let k3u = prod_u(&a, &(*phi_u + k2u * (0.5 * h)), &b);
 
             let y4 = x + k3 * h;
             let k4 = m.f_jac(&y4, u, &mut a, &mut b);
-            let k4x = a * (*phi_x + k3x * h);
-            let k4u = a * (*phi_u + k3u * h) + b;
+            let k4x = prod_x(&a, &(*phi_x + k3x * h));
+            let k4u = prod_u(&a, &(*phi_u + k3u * h), &b);
 
             let w = h / 6.0;
             *phi_x += (k1x + (k2x + k3x) * 2.0 + k4x) * w;
@@ -316,6 +353,78 @@ mod tests {
                 assert!(
                     (b - b_fd).amax() < 1e-8,
                     "{scheme:?}/{substeps}: B {b} vs {b_fd}"
+                );
+            }
+        }
+    }
+
+    /// x' = tanh(W x) + B u with 10 states: large enough for the kernel path of the products.
+    #[derive(Debug)]
+    struct Tanh10 {
+        w: SMatrix<f64, 10, 10>,
+        b: SMatrix<f64, 10, 3>,
+    }
+
+    impl ContinuousModel<10, 3> for Tanh10 {
+        fn f(&self, x: &SVector<f64, 10>, u: &SVector<f64, 3>) -> SVector<f64, 10> {
+            (self.w * x).map(f64::tanh) + self.b * u
+        }
+        fn f_jac(
+            &self,
+            x: &SVector<f64, 10>,
+            u: &SVector<f64, 3>,
+            a_c: &mut SMatrix<f64, 10, 10>,
+            b_c: &mut SMatrix<f64, 10, 3>,
+        ) -> SVector<f64, 10> {
+            let z = self.w * x;
+            for i in 0..10 {
+                let s = 1.0 - z[i].tanh().powi(2);
+                for j in 0..10 {
+                    a_c[(i, j)] = s * self.w[(i, j)];
+                }
+            }
+            *b_c = self.b;
+            self.f(x, u)
+        }
+    }
+
+    #[test]
+    fn exact_sensitivities_of_a_ten_state_model_match_central_differences() {
+        let w = SMatrix::<f64, 10, 10>::from_fn(|i, j| ((i * 7 + j * 3) % 11) as f64 / 5.0 - 1.0);
+        let b = SMatrix::<f64, 10, 3>::from_fn(|i, j| ((i + 2 * j) % 5) as f64 / 4.0 - 0.5);
+        let x = SVector::<f64, 10>::from_fn(|i, _| (i as f64 * 0.37).sin());
+        let u = SVector::<f64, 3>::new(0.3, -0.7, 1.1);
+        for (scheme, substeps) in [(Scheme::Rk4, 1), (Scheme::Rk4, 2), (Scheme::Euler, 3)] {
+            let d = Integrated::new(
+                Tanh10 { w, b },
+                IntegratorSettings {
+                    scheme,
+                    substeps,
+                    dt: 0.05,
+                    sensitivity: Sensitivity::Exact,
+                },
+            )
+            .unwrap();
+            let mut a = SMatrix::zeros();
+            let mut bm = SMatrix::zeros();
+            d.step_with_sensitivities(0, &x, &u, &mut a, &mut bm);
+            let eps = 1e-6;
+            for j in 0..10 {
+                let mut e = SVector::<f64, 10>::zeros();
+                e[j] = eps;
+                let col = (d.step(0, &(x + e), &u) - d.step(0, &(x - e), &u)) / (2.0 * eps);
+                assert!(
+                    (a.column(j) - col).amax() < 1e-8,
+                    "{scheme:?}/{substeps}: A column {j}"
+                );
+            }
+            for j in 0..3 {
+                let mut e = SVector::<f64, 3>::zeros();
+                e[j] = eps;
+                let col = (d.step(0, &x, &(u + e)) - d.step(0, &x, &(u - e))) / (2.0 * eps);
+                assert!(
+                    (bm.column(j) - col).amax() < 1e-8,
+                    "{scheme:?}/{substeps}: B column {j}"
                 );
             }
         }
