@@ -2,7 +2,7 @@
 //! emission details (infinite constants, splitting).
 
 use gnms_codegen::models::{CartPole, ScalarSystem, Synthetic};
-use gnms_codegen::{BuildError, Builder, GenericModel, Scalar};
+use gnms_codegen::{BuildError, Builder, GenericModel, Integrator, Scalar};
 
 /// x' = c: no output depends on a state or a control.
 struct Constant;
@@ -244,4 +244,20 @@ fn large_graphs_are_split_into_pieces_that_carry_values_through_a_workspace() {
         .unwrap();
     assert_eq!(unsplit[0].report.pieces, 1);
     assert_eq!(unsplit[0].report.ops_f_jac, r.ops_f_jac);
+}
+
+#[test]
+fn integrator_options_set_the_discrete_model_defaults() {
+    let g = Builder::new()
+        .model(ScalarSystem)
+        .integrator(Integrator::Euler)
+        .substeps(3)
+        .render()
+        .unwrap();
+    let text = &g[0].contents;
+    assert!(
+        text.contains("pub const SCHEME: ::gnms_solver::Scheme = ::gnms_solver::Scheme::Euler;")
+    );
+    assert!(text.contains("pub const SUBSTEPS: usize = 3;"));
+    assert!(text.contains("impl ::gnms_solver::ContinuousModel<1, 1> for ScalarModel"));
 }
