@@ -410,6 +410,13 @@ fn factor_regularised<const N: usize, const FMA: bool>(
     None
 }
 
+/// A stage temporary on a cache-line boundary. Without it the temporaries' offsets within a 64-byte
+/// line depend on the caller's stack pointer, and vector loads that straddle two lines made the same
+/// stage up to 40% slower from one call site to another.
+#[repr(C, align(64))]
+#[derive(Clone, Copy)]
+struct Line<T>(T);
+
 /// Inputs of one backward-sweep stage n (everything the recursion reads).
 #[derive(Debug, Clone, Copy)]
 pub struct StageInput<'a, const NX: usize, const NU: usize> {
@@ -456,53 +463,54 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     let c = inp.cost;
 
     // sv = s' + S' d.
-    let mut sv = inp.sv_next.data.0[0];
-    gemv::<NX, NX, FMA>(s_next, &inp.d.data.0[0], &mut sv, Accum::Add);
+    let mut sv = Line(inp.sv_next.data.0[0]);
+    gemv::<NX, NX, FMA>(s_next, &inp.d.data.0[0], &mut sv.0, Accum::Add);
 
     // U = B' S' (NU x NX), from the explicit transpose of B.
-    let mut bt = [[0.0; NU]; NX];
-    transpose_into(b, &mut bt);
-    let mut u = [[0.0; NU]; NX];
-    product::<NU, NX, NX, W, FMA>(&bt, &Plain(s_next), &mut u, Accum::Set, false);
+    let mut bt = Line([[0.0; NU]; NX]);
+    transpose_into(b, &mut bt.0);
+    let mut u = Line([[0.0; NU]; NX]);
+    product::<NU, NX, NX, W, FMA>(&bt.0, &Plain(s_next), &mut u.0, Accum::Set, false);
 
     // G = P + U A; H = sym(R + U B).
-    let mut g = c.hess_ux.data.0;
-    product::<NU, NX, NX, W, FMA>(&u, &Plain(a), &mut g, Accum::Add, false);
-    let mut hb = c.hess_uu.data.0;
-    product::<NU, NX, NU, W, FMA>(&u, &Plain(b), &mut hb, Accum::Add, false);
-    let mut hm = [[0.0; NU]; NU];
+    let mut g = Line(c.hess_ux.data.0);
+    product::<NU, NX, NX, W, FMA>(&u.0, &Plain(a), &mut g.0, Accum::Add, false);
+    let mut hb = Line(c.hess_uu.data.0);
+    product::<NU, NX, NU, W, FMA>(&u.0, &Plain(b), &mut hb.0, Accum::Add, false);
+    let mut hm = Line([[0.0; NU]; NU]);
     for j in 0..NU {
         for i in 0..NU {
-            hm[j][i] = 0.5 * (hb[j][i] + hb[i][j]);
+            hm.0[j][i] = 0.5 * (hb.0[j][i] + hb.0[i][j]);
         }
     }
 
     // h = q_u + B' sv.
-    let mut h = c.q_u.data.0[0];
-    gemv::<NU, NX, FMA>(&bt, &sv, &mut h, Accum::Add);
+    let mut h = Line(c.q_u.data.0[0]);
+    gemv::<NU, NX, FMA>(&bt.0, &sv.0, &mut h.0, Accum::Add);
 
     // Factor H (regularised as in lq::factor_regularised), then L' = -G' H^{-1}, l = -H^{-1} h.
-    let mut chol = [[0.0; NU]; NU];
+    let mut chol = Line([[0.0; NU]; NU]);
     let mut inv_diag = [0.0; NU];
-    let shifted = factor_regularised::<NU, FMA>(&hm, &mut chol, &mut inv_diag).ok_or(NonFiniteH)?;
-    let mut gt = [[0.0; NX]; NU];
-    transpose_into(&g, &mut gt);
-    let mut lt = [[0.0; NX]; NU];
-    neg_solve_right::<NX, NU, FMA>(&chol, &inv_diag, &gt, &mut lt);
+    let shifted =
+        factor_regularised::<NU, FMA>(&hm.0, &mut chol.0, &mut inv_diag).ok_or(NonFiniteH)?;
+    let mut gt = Line([[0.0; NX]; NU]);
+    transpose_into(&g.0, &mut gt.0);
+    let mut lt = Line([[0.0; NX]; NU]);
+    neg_solve_right::<NX, NU, FMA>(&chol.0, &inv_diag, &gt.0, &mut lt.0);
     let mut l = [[0.0; 1]; NU];
-    let ht: [[f64; 1]; NU] = core::array::from_fn(|i| [h[i]]);
-    neg_solve_right::<1, NU, FMA>(&chol, &inv_diag, &ht, &mut l);
+    let ht: [[f64; 1]; NU] = core::array::from_fn(|i| [h.0[i]]);
+    neg_solve_right::<1, NU, FMA>(&chol.0, &inv_diag, &ht, &mut l);
     let l: [f64; NU] = core::array::from_fn(|i| l[i][0]);
 
     // K' = L' H + G' = (H L + G)'.
-    let mut kt = gt;
-    product::<NX, NU, NU, W, FMA>(&lt, &Plain(&hm), &mut kt, Accum::Add, false);
+    let mut kt = Line(gt.0);
+    product::<NX, NU, NU, W, FMA>(&lt.0, &Plain(&hm.0), &mut kt.0, Accum::Add, false);
 
     // S = sym(Q) + A'(S'A) + L'K + G'L on the upper triangle, then mirrored.
-    let mut t = [[0.0; NX]; NX];
-    product::<NX, NX, NX, W, FMA>(s_next, &Plain(a), &mut t, Accum::Set, false);
-    let mut at = [[0.0; NX]; NX];
-    transpose_into(a, &mut at);
+    let mut t = Line([[0.0; NX]; NX]);
+    product::<NX, NX, NX, W, FMA>(s_next, &Plain(a), &mut t.0, Accum::Set, false);
+    let mut at = Line([[0.0; NX]; NX]);
+    transpose_into(a, &mut at.0);
     let q = &c.hess_xx.data.0;
     let s = &mut out.s.data.0;
     for j in 0..NX {
@@ -510,23 +518,23 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
             s[j][i] = 0.5 * (q[j][i] + q[i][j]);
         }
     }
-    product::<NX, NX, NX, W, FMA>(&at, &Plain(&t), s, Accum::Add, true);
+    product::<NX, NX, NX, W, FMA>(&at.0, &Plain(&t.0), s, Accum::Add, true);
     // L'K = L' (K')' and G'L = G' (L')': products with a transposed right factor.
-    product::<NX, NU, NX, W, FMA>(&lt, &Transposed(&kt), s, Accum::Add, true);
-    product::<NX, NU, NX, W, FMA>(&gt, &Transposed(&lt), s, Accum::Add, true);
+    product::<NX, NU, NX, W, FMA>(&lt.0, &Transposed(&kt.0), s, Accum::Add, true);
+    product::<NX, NU, NX, W, FMA>(&gt.0, &Transposed(&lt.0), s, Accum::Add, true);
     mirror_upper(s);
 
     // s = q_x + A' sv + G' l + L'(h + H l).
     let mut w = h;
-    gemv::<NU, NU, FMA>(&hm, &l, &mut w, Accum::Add);
+    gemv::<NU, NU, FMA>(&hm.0, &l, &mut w.0, Accum::Add);
     let svo = &mut out.sv.data.0[0];
     *svo = c.q_x.data.0[0];
-    gemv::<NX, NX, FMA>(&at, &sv, svo, Accum::Add);
-    gemv::<NX, NU, FMA>(&gt, &l, svo, Accum::Add);
-    gemv::<NX, NU, FMA>(&lt, &w, svo, Accum::Add);
+    gemv::<NX, NX, FMA>(&at.0, &sv.0, svo, Accum::Add);
+    gemv::<NX, NU, FMA>(&gt.0, &l, svo, Accum::Add);
+    gemv::<NX, NU, FMA>(&lt.0, &w.0, svo, Accum::Add);
 
     out.ff.data.0[0] = l;
-    transpose_into(&lt, &mut out.gain.data.0);
+    transpose_into(&lt.0, &mut out.gain.data.0);
     Ok(shifted)
 }
 
