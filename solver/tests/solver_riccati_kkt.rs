@@ -72,3 +72,14 @@ fn value_function_gradient_is_the_multiplier_of_the_dynamics() {
         );
     }
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+
+    /// The same equality over random seeds and horizons, N = 1 included.
+    #[test]
+    fn riccati_equals_dense_kkt_for_random_seeds(seed in 1u64..u64::MAX, stages in 1usize..16) {
+        check::<3, 2>(stages, seed);
+        check::<2, 3>(stages, seed ^ 0x9E37_79B9_7F4A_7C15);
+    }
+}
