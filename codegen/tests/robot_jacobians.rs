@@ -1,0 +1,50 @@
+//! The robot models go through the code generator's Jacobian path: f, A_c and B_c of the traced graph
+//! (duals over the tracer through the rigid-body dynamics with contacts) equal run-time `Dual64`
+//! derivatives of the same `eval` away from the trace point, to 1e-12 relative.
+
+use gnms_codegen::derive::{trace_f_jac, Layout};
+use gnms_codegen::rbd::Robot;
+use gnms_codegen::{GenericModel, Seeding};
+use num_dual::{Dual64, DualNum};
+use std::path::PathBuf;
+
+#[test]
+fn traced_robot_jacobians_equal_run_time_duals() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models");
+    for file in ["arm6.toml", "hyq.toml"] {
+        let robot = Robot::from_toml_file(dir.join(file)).unwrap();
+        let (nx, nu) = (robot.nx(), robot.nu());
+        let layout = Layout { nx, nu };
+        let g = trace_f_jac(&robot, &robot.trace_point(), Seeding::Chunks8).unwrap();
+        assert_eq!(g.frozen_comparisons(), 0, "{file}");
+        let z: Vec<f64> = (0..nx + nu)
+            .map(|i| 0.3 * ((i * 5 + 1) as f64 * 0.61).sin())
+            .collect();
+        let traced = g.eval(&z).unwrap();
+        let mut f = vec![0.0; nx];
+        robot.eval(&z[..nx], &z[nx..], &mut f);
+        for i in 0..nx {
+            assert!(
+                (traced[i] - f[i]).abs() <= 1e-12 * f[i].abs().max(1.0),
+                "{file} f_{i}"
+            );
+        }
+        for j in 0..nx + nu {
+            let d: Vec<Dual64> = z
+                .iter()
+                .enumerate()
+                .map(|(k, &v)| Dual64::new(v, if k == j { 1.0 } else { 0.0 }))
+                .collect();
+            let mut out = vec![Dual64::from_re(0.0); nx];
+            robot.eval(&d[..nx], &d[nx..], &mut out);
+            for i in 0..nx {
+                let t = traced[layout.nx + j * nx + i];
+                let want = out[i].eps;
+                assert!(
+                    (t - want).abs() <= 1e-12 * want.abs().max(1.0),
+                    "{file}: d f_{i} / d z_{j}: traced {t}, run time {want}"
+                );
+            }
+        }
+    }
+}
