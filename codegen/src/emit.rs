@@ -44,7 +44,8 @@ pub struct FunctionStats {
     pub statements: usize,
     /// Pieces it was split into (1 when not split).
     pub pieces: usize,
-    /// Values carried between pieces through the workspace.
+    /// Size of the workspace carrying values between pieces (slots are reused once their last reader
+    /// has run).
     pub workspace: usize,
 }
 
@@ -178,11 +179,38 @@ pub(crate) fn function(
                 }
             }
         }
-        for (i, need) in needs.iter().enumerate() {
-            if *need {
-                slot[i] = n_slots;
-                n_slots += 1;
+        // A slot is busy from the piece that writes it to the last piece that reads it; after that it
+        // is reused (smallest free slot first, so the assignment is deterministic).
+        let mut last_use = vec![0usize; nodes.len()];
+        for (i, n) in nodes.iter().enumerate() {
+            for a in n.operands() {
+                let a = a as usize;
+                if needs[a] {
+                    last_use[a] = last_use[a].max(piece_of(i));
+                }
             }
+        }
+        let mut free = std::collections::BTreeSet::new();
+        let mut release: Vec<Vec<usize>> = vec![Vec::new(); pieces + 1];
+        let mut released_through = 0;
+        for (i, need) in needs.iter().enumerate() {
+            if !*need {
+                continue;
+            }
+            let c = piece_of(i);
+            while released_through <= c {
+                free.extend(release[released_through].drain(..));
+                released_through += 1;
+            }
+            let s = match free.pop_first() {
+                Some(s) => s,
+                None => {
+                    n_slots += 1;
+                    n_slots - 1
+                }
+            };
+            slot[i] = s;
+            release[last_use[i] + 1].push(s);
         }
     }
 

@@ -81,7 +81,7 @@ pub fn f_jac(
     xdot[1] = x[3];
     a[2][0] = 1.0f64;
     a[3][1] = 1.0f64;
-    let mut w = [0.0f64; 27];
+    let mut w = [0.0f64; 18];
     f_jac_part_0(x, &mut w);
     f_jac_part_1(u, &mut w);
     f_jac_part_2(u, &mut w, a, b);
@@ -91,7 +91,7 @@ pub fn f_jac(
 /// Piece 0 of `f_jac` (statements in trace order).
 #[inline(never)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
-fn f_jac_part_0(x: &[f64; 4], w: &mut [f64; 27]) {
+fn f_jac_part_0(x: &[f64; 4], w: &mut [f64; 18]) {
     let v0 = x[1].sin();
     w[0] = v0;
     let v1 = x[1].cos();
@@ -122,7 +122,7 @@ fn f_jac_part_0(x: &[f64; 4], w: &mut [f64; 27]) {
 /// Piece 1 of `f_jac` (statements in trace order).
 #[inline(never)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
-fn f_jac_part_1(u: &[f64; 1], w: &mut [f64; 27]) {
+fn f_jac_part_1(u: &[f64; 1], w: &mut [f64; 18]) {
     let v16 = w[0] * w[9];
     let v17 = w[1] * w[9];
     let v18 = w[0] * w[8];
@@ -149,7 +149,7 @@ fn f_jac_part_1(u: &[f64; 1], w: &mut [f64; 27]) {
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 fn f_jac_part_2(
     u: &[f64; 1],
-    w: &mut [f64; 27],
+    w: &mut [f64; 18],
     a: &mut [[f64; 4]; 4],
     b: &mut [[f64; 4]; 1],
 ) {
@@ -163,74 +163,74 @@ fn f_jac_part_2(
     let v36 = u[0] * w[1];
     let v37 = u[0] * w[2];
     let v38 = -v36;
-    w[14] = v38;
+    w[7] = v38;
     let v39 = -v37;
-    w[15] = v39;
+    w[8] = v39;
     let v40 = -w[1];
-    w[16] = v40;
+    w[9] = v40;
     let v41 = w[1] * w[3];
     let v42 = w[1] * w[4];
     let v43 = w[2] * w[3];
     let v44 = w[0] * v41;
-    w[17] = v44;
+    w[14] = v44;
     let v45 = w[0] * v43;
-    w[18] = v45;
+    w[15] = v45;
     let v46 = w[0] * v42;
-    w[19] = v46;
+    w[16] = v46;
     let v47 = w[1] * v41;
-    w[20] = v47;
+    w[17] = v47;
 }
 /// Piece 3 of `f_jac` (statements in trace order).
 #[inline(never)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
-fn f_jac_part_3(w: &mut [f64; 27]) {
-    let v48 = w[18] + w[20];
-    let v49 = w[17] * 0.25f64;
+fn f_jac_part_3(w: &mut [f64; 18]) {
+    let v48 = w[15] + w[17];
+    let v49 = w[14] * 0.25f64;
     let v50 = v48 * 0.25f64;
-    let v51 = w[19] * 0.25f64;
-    let v52 = w[14] - v49;
-    let v53 = w[15] - v50;
+    let v51 = w[16] * 0.25f64;
+    let v52 = w[7] - v49;
+    let v53 = w[8] - v50;
     let v54 = -v51;
     let v55 = w[0] * 14.715f64;
     let v56 = w[1] * 14.715f64;
     let v57 = v52 - v55;
-    w[21] = v57;
+    w[2] = v57;
     let v58 = v53 - v56;
     let v59 = 0.5f64 * w[6];
-    w[22] = v59;
+    w[3] = v59;
     let v60 = 0.5f64 * w[5];
-    w[23] = v60;
+    w[4] = v60;
     let v61 = v59.recip();
-    w[24] = v61;
+    w[11] = v61;
     let v62 = v58 * v59;
-    w[25] = v62;
+    w[12] = v62;
     let v63 = v54 * v59;
-    w[26] = v63;
+    w[13] = v63;
 }
 /// Piece 4 of `f_jac` (statements in trace order).
 #[inline(never)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 fn f_jac_part_4(
-    w: &[f64; 27],
+    w: &[f64; 18],
     xdot: &mut [f64; 4],
     a: &mut [[f64; 4]; 4],
     b: &mut [[f64; 4]; 1],
 ) {
-    let v64 = w[16] * w[22];
-    let v65 = w[21] * w[23];
-    let v66 = w[25] - v65;
-    let v67 = w[24] * v66;
-    let v68 = w[24] * w[26];
-    let v69 = w[24] * v64;
-    let v70 = w[24] * v67;
+    let v64 = w[9] * w[3];
+    let v65 = w[2] * w[4];
+    let v66 = w[12] - v65;
+    let v67 = w[11] * v66;
+    let v68 = w[11] * w[13];
+    let v69 = w[11] * v64;
+    let v70 = w[11] * v67;
     a[1][3] = v70;
-    let v71 = w[24] * v68;
+    let v71 = w[11] * v68;
     a[3][3] = v71;
-    let v72 = w[24] * v69;
+    let v72 = w[11] * v69;
     b[0][3] = v72;
     let v73 = w[10] / w[6];
     xdot[2] = v73;
-    let v74 = w[21] / w[22];
+    let v74 = w[2] / w[3];
     xdot[3] = v74;
 }
 /// The generated `cartpole_split` model as the solver sees it: `f` and `f_jac` on nalgebra vectors, writing the Jacobians straight into the caller's matrices.
