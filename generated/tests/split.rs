@@ -22,7 +22,7 @@ fn points() -> Vec<([f64; 4], [f64; 1])> {
 
 #[test]
 fn split_functions_match_unsplit_ones_bit_for_bit() {
-    assert!(cartpole_split::NX == cartpole::NX && cartpole_split::NU == cartpole::NU);
+    const _: () = assert!(cartpole_split::NX == cartpole::NX && cartpole_split::NU == cartpole::NU);
     for (x, u) in points() {
         let (mut f1, mut f2) = ([0.0; 4], [0.0; 4]);
         cartpole::f(&x, &u, &mut f1);
