@@ -296,6 +296,34 @@ fn gemv<const M: usize, const N: usize, const FMA: bool>(
     }
 }
 
+/// y = A^T x for column-major A: one dot product per column, each over 8 independent lanes (LLVM
+/// does not reassociate a floating-point sum, so a single accumulator would stay scalar).
+#[inline(always)]
+fn gemv_t<const M: usize, const N: usize, const FMA: bool>(
+    a: &[[f64; M]; N],
+    x: &[f64; M],
+    y: &mut [f64; N],
+) {
+    for (yj, col) in y.iter_mut().zip(a) {
+        let mut lanes = [0.0f64; 8];
+        let mut i = 0;
+        while i + 8 <= M {
+            for (k, lane) in lanes.iter_mut().enumerate() {
+                *lane = madd::<FMA>(*lane, col[i + k], x[i + k]);
+            }
+            i += 8;
+        }
+        let mut tail = 0.0;
+        while i < M {
+            tail = madd::<FMA>(tail, col[i], x[i]);
+            i += 1;
+        }
+        *yj = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5]))
+            + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]))
+            + tail;
+    }
+}
+
 /// Lower Cholesky factor of the symmetric H (only its lower triangle is used) into `l` (upper part
 /// zeroed), and the
 /// reciprocals of its diagonal into `inv_diag`. Fails exactly where nalgebra's `Cholesky::new` does:
@@ -578,6 +606,15 @@ macro_rules! variant {
             }
 
             $(#[target_feature(enable = $feat)])?
+            pub(super) fn gemv_t_v<const M: usize, const N: usize>(
+                a: &[[f64; M]; N],
+                x: &[f64; M],
+                y: &mut [f64; N],
+            ) {
+                gemv_t::<M, N, $fma>(a, x, y)
+            }
+
+            $(#[target_feature(enable = $feat)])?
             pub(super) fn chol_solve<const R: usize, const N: usize>(
                 h: &[[f64; N]; N],
                 y: &[[f64; R]; N],
@@ -731,16 +768,14 @@ pub fn mul_vec<const M: usize, const N: usize>(
     dispatch!(Isa::detect(), gemv_v(a, x, y, accum))
 }
 
-/// y = A^T x, through the explicit transpose so that the product vectorises over y.
+/// y = A^T x, as dot products of the columns of A with x.
 pub fn tr_mul_vec<const M: usize, const N: usize>(
     a: &SMatrix<f64, M, N>,
     x: &SVector<f64, M>,
     y: &mut SVector<f64, N>,
 ) {
-    let mut at = [[0.0; N]; M];
-    transpose_into(&a.data.0, &mut at);
-    let (x, y) = (&x.data.0[0], &mut y.data.0[0]);
-    dispatch!(Isa::detect(), gemv_v(&at, x, y, Accum::Set))
+    let (a, x, y) = (&a.data.0, &x.data.0[0], &mut y.data.0[0]);
+    dispatch!(Isa::detect(), gemv_t_v(a, x, y))
 }
 
 /// X = -Y H^{-1} for a symmetric positive definite H (Cholesky, lower triangle of H read), with
