@@ -128,11 +128,34 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
     p: &LqProblem<NX, NU>,
     sol: &mut LqSolution<NX, NU>,
 ) -> Result<(), RiccatiError> {
+    backward_terminal(p, sol);
+    backward_stages(p, sol, 0..p.stages())
+}
+
+/// The start of the backward sweep: S_N = sym(Q_N), s_N = q_N, and the regularisation count reset.
+pub fn backward_terminal<const NX: usize, const NU: usize>(
+    p: &LqProblem<NX, NU>,
+    sol: &mut LqSolution<NX, NU>,
+) {
     let n_stages = p.stages();
     sol.value_hess[n_stages] = (p.terminal.hess_xx + p.terminal.hess_xx.transpose()) * 0.5;
     sol.value_grad[n_stages] = p.terminal.q_x;
     sol.regularised = 0;
-    for n in (0..n_stages).rev() {
+}
+
+/// The Riccati stages `stages` of [`backward_sweep`], last to first. It needs S, s of stage
+/// `stages.end` (from [`backward_terminal`] or an earlier call), so a sweep split into
+/// `backward_terminal; backward_stages(l..N); backward_stages(0..l)` does the same arithmetic in the same
+/// order as one `backward_sweep`: bit-for-bit the same result. This is what lets the NMPC loop run the
+/// tail of the sweep before the state measurement arrives (Alg. 2).
+pub fn backward_stages<const NX: usize, const NU: usize>(
+    p: &LqProblem<NX, NU>,
+    sol: &mut LqSolution<NX, NU>,
+    stages: std::ops::Range<usize>,
+) -> Result<(), RiccatiError> {
+    // Stages past N do not exist: the range is clipped rather than indexed out of bounds.
+    let end = stages.end.min(p.stages());
+    for n in (stages.start.min(end)..end).rev() {
         let (hess, hess_next) = sol.value_hess.split_at_mut(n + 1);
         let (grad, grad_next) = sol.value_grad.split_at_mut(n + 1);
         let inp = StageInput {
