@@ -50,6 +50,7 @@ impl Layout {
 }
 
 /// Traces f alone: outputs are f(x, u). `point` (length nx + nu) is where comparisons are frozen.
+/// A panic in the model's `eval` propagates (the [`Builder`](crate::Builder) turns it into an error).
 pub fn trace_f<M: GenericModel>(model: &M, point: &[f64]) -> Result<Graph, TraceError> {
     let (nx, nu) = (model.nx(), model.nu());
     check_point(point, nx + nu)?;

@@ -29,7 +29,8 @@ mod impls;
 pub use graph::{Binary, Graph, Node, NodeId, Operand, Unary};
 
 use graph::Recorder;
-use std::cell::{Cell, RefCell};
+use std::cell::RefCell;
+use std::sync::atomic::{AtomicU32, Ordering};
 
 /// What can go wrong while tracing.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -46,8 +47,11 @@ pub enum TraceError {
 
 thread_local! {
     static RECORDER: RefCell<Option<Recorder>> = const { RefCell::new(None) };
-    static GENERATION: Cell<u32> = const { Cell::new(0) };
 }
+
+/// Numbers the traces of all threads, so that a tracer carried from one trace (or thread) into
+/// another is detected rather than misread as one of its nodes.
+static GENERATION: AtomicU32 = AtomicU32::new(0);
 
 /// Marks a tracer that is a plain constant (not a node of any graph).
 const CONST: NodeId = NodeId::MAX;
@@ -113,11 +117,10 @@ pub fn trace(
         if r.is_some() {
             return None;
         }
-        let generation = GENERATION.with(|g| {
-            let next = g.get().wrapping_add(1).max(1);
-            g.set(next);
-            next
-        });
+        let generation = GENERATION
+            .fetch_add(1, Ordering::Relaxed)
+            .wrapping_add(1)
+            .max(1);
         *r = Some(Recorder::new(point.len(), simplify, generation));
         Some(generation)
     });

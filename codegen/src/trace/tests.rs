@@ -117,3 +117,20 @@ fn a_panicking_trace_closes_the_recorder() {
     assert!(r.is_err());
     assert!(trace(&[1.0], true, |v| vec![v[0]]).is_ok());
 }
+
+#[test]
+fn a_tracer_from_another_threads_trace_is_foreign() {
+    let other = std::thread::spawn(|| {
+        let mut kept = Tracer::constant(0.0);
+        trace(&[2.0], true, |v| {
+            kept = v[0] * v[0];
+            vec![kept]
+        })
+        .unwrap();
+        kept
+    })
+    .join()
+    .unwrap();
+    let here = trace(&[1.0], true, |v| vec![v[0] + other]);
+    assert_eq!(here, Err(TraceError::ForeignTracer));
+}
