@@ -5,7 +5,7 @@
 use gnms_codegen::derive::{trace_f_jac, Layout};
 use gnms_codegen::rbd::Robot;
 use gnms_codegen::{GenericModel, Seeding};
-use num_dual::{Dual64, DualNum};
+use num_dual::Dual64;
 use std::path::PathBuf;
 
 #[test]
