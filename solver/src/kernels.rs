@@ -260,6 +260,7 @@ fn product<const M: usize, const K: usize, const N: usize, const W: usize, const
 
 /// Copies the upper triangle of a square matrix onto its lower triangle.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // c[j][i] = c[i][j]: both index orders are needed
 fn mirror_upper<const N: usize>(c: &mut [[f64; N]; N]) {
     for j in 0..N {
         for i in j + 1..N {
@@ -346,6 +347,8 @@ fn cholesky_lower<const N: usize, const FMA: bool>(
             }
         }
         let d = acc[j];
+        // Not `d <= 0.0`: a NaN pivot must fail too.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
         if !(d > 0.0) {
             return false;
         }

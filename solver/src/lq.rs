@@ -120,7 +120,7 @@ pub struct RiccatiError {
 /// value of the policy actually taken, so it stays consistent when H was regularised.
 ///
 /// Each stage runs in [`crate::kernels::riccati_stage`]: fixed-size register-blocked products chosen for
-/// this CPU at run time (about 4x faster than nalgebra's `SMatrix` operators at 36 states and 12
+/// this CPU at run time (about 3.5x faster than nalgebra's `SMatrix` operators at 36 states and 12
 /// controls), symmetric products on their upper triangle, and H regularised as in [`factor_regularised`].
 /// The stage needs a symmetric S_{n+1}; every S_n it returns is, and S_N is the symmetric part of Q_N
 /// (the only part the quadratic form dx' Q_N dx sees).
