@@ -4,6 +4,7 @@
 //! models ([`generated`]).
 
 pub mod handwritten;
+pub mod paper;
 
 pub use gnms_codegen as codegen;
 pub use gnms_generated as generated;
