@@ -75,6 +75,8 @@ pub enum BuildError {
     Panicked { model: String, message: String },
     #[error("invalid Builder option: {0}")]
     Option(String),
+    #[error("robot model file {path}: {message}")]
+    ModelFile { path: String, message: String },
     #[error("model {model}: internal error formatting the emitted code: {source}")]
     Format { model: String, source: syn::Error },
 }

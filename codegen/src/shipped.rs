@@ -5,7 +5,8 @@
 //! [`builders`] and one `pub mod <name>;` line to `generated/src/lib.rs`, then run [`REFRESH_COMMAND`].
 
 use crate::models::{CartPole, Named, ScalarSystem};
-use crate::{Builder, Integrator};
+use crate::rbd::{Model, Robot, RobotConfig};
+use crate::{BuildError, Builder, Integrator};
 use std::path::Path;
 
 /// The one command that rewrites `generated/src/` from the shipped models.
@@ -13,9 +14,8 @@ pub const REFRESH_COMMAND: &str = "cargo run -p gnms-codegen --release -- genera
 
 /// Every shipped model, grouped by Builder options. `models_dir` is the repository's `models/` folder
 /// (URDF and TOML files of the robots), for models built from files.
-pub fn builders(models_dir: &Path) -> Vec<Builder<'static>> {
-    let _ = models_dir;
-    vec![
+pub fn builders(models_dir: &Path) -> Result<Vec<Builder<'static>>, BuildError> {
+    Ok(vec![
         Builder::new()
             .model(ScalarSystem)
             .model(CartPole::default())
@@ -28,7 +28,40 @@ pub fn builders(models_dir: &Path) -> Vec<Builder<'static>> {
             .model(Named::new("cartpole_split", CartPole::default()))
             .split(16)
             .refresh_hint(REFRESH_COMMAND),
-    ]
+        // The robots, each traced through its inverse-dynamics Jacobian route.
+        Builder::new()
+            .model(robot(models_dir, "hyq")?)
+            .model(robot(models_dir, "arm6")?)
+            .model(robot(models_dir, "double_pendulum")?)
+            .integrator(Integrator::Rk4)
+            .substeps(1)
+            .refresh_hint(REFRESH_COMMAND),
+    ])
+}
+
+/// Tolerance with which the shipped robots' joint-placement rotations are snapped to 0 and ±1
+/// (`snap_rotations` of a model file, applied here when the file does not set it). URDF files write
+/// quarter turns as `1.5708` or `1.57079632679`, whose cosines of ~5e-12 are not zero: the emitted
+/// code would carry those products. Snapped, HyQ's `f_jac` shrinks from 48.6k to 43.1k operations
+/// while its dynamics move by less than 1e-10 (test `snapped_rotations_shrink_the_graph_and_keep_the_dynamics`),
+/// far below the 1e-9 agreement with Pinocchio.
+pub const SNAP_ROTATIONS: f64 = 1e-9;
+
+/// The shipped robot `models_dir/<name>.toml` exactly as it is generated (with [`SNAP_ROTATIONS`]),
+/// so that checks of the generated code compare with the same generic model.
+pub fn robot(models_dir: &Path, name: &str) -> Result<Robot, BuildError> {
+    let path = models_dir.join(format!("{name}.toml"));
+    let err = |message: String| BuildError::ModelFile {
+        path: path.display().to_string(),
+        message,
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| err(e.to_string()))?;
+    let mut cfg = RobotConfig::from_toml_str(&text).map_err(|e| err(e.to_string()))?;
+    cfg.robot.name.get_or_insert_with(|| name.to_string());
+    cfg.robot.snap_rotations.get_or_insert(SNAP_ROTATIONS);
+    let model = Model::from_urdf_file(models_dir.join(&cfg.robot.urdf), cfg.robot.root)
+        .map_err(|e| err(e.to_string()))?;
+    Robot::from_config(model, &cfg).map_err(|e| err(e.to_string()))
 }
 
 /// Generates every shipped model into `out_dir` (`None`: the build script's `OUT_DIR`).
@@ -37,7 +70,7 @@ pub fn generate(
     out_dir: Option<&Path>,
 ) -> Result<Vec<crate::ModelReport>, crate::BuildError> {
     let mut reports = Vec::new();
-    for b in builders(models_dir) {
+    for b in builders(models_dir)? {
         let b = match out_dir {
             Some(d) => b.out_dir(d),
             None => b,

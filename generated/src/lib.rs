@@ -12,3 +12,13 @@ pub mod cartpole;
 
 /// The cart-pole emitted in pieces of 16 statements (tests compare it with [`cartpole`]).
 pub mod cartpole_split;
+
+/// HyQ as in the paper: floating trunk, 12 joints, soft foot contacts (36 states in the Control
+/// Toolbox layout, 12 joint torques), from `models/hyq.toml` with snapped quarter-turn rotations.
+pub mod hyq;
+
+/// A 6-DoF fixed-base arm (`models/arm6.toml`; 12 states, 6 torques).
+pub mod arm6;
+
+/// A double pendulum with both joints driven (`models/double_pendulum.toml`; 4 states, 2 torques).
+pub mod double_pendulum;

@@ -1,0 +1,54 @@
+//! The shipped robots are solver models of the paper's sizes, and their two entry points agree.
+//! (Their values are checked against the generic rigid-body code by `gnms check-derivatives`, see
+//! `tests/codegen_robots_check_derivatives.rs`: this crate cannot depend on the generator.)
+
+use gnms_generated::{arm6, double_pendulum, hyq};
+use gnms_solver::{ContinuousModel, DiscreteDynamics};
+
+/// Compiles only if `M` is a continuous model with these dimensions.
+fn continuous<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(_: &M) {}
+
+#[test]
+fn robots_implement_the_solver_interfaces_with_their_dimensions() {
+    const _: () = assert!(hyq::NX == 36 && hyq::NU == 12);
+    const _: () = assert!(arm6::NX == 12 && arm6::NU == 6);
+    const _: () = assert!(double_pendulum::NX == 4 && double_pendulum::NU == 2);
+    continuous::<_, 36, 12>(&hyq::HyqModel);
+    continuous::<_, 12, 6>(&arm6::Arm6Model);
+    continuous::<_, 4, 2>(&double_pendulum::DoublePendulumModel);
+    let step: &dyn DiscreteDynamics<36, 12> = &hyq::discrete(0.004).unwrap();
+    let x = nalgebra::SVector::<f64, 36>::zeros();
+    let u = nalgebra::SVector::<f64, 12>::zeros();
+    assert!(step.step(0, &x, &u).iter().all(|v| v.is_finite()));
+}
+
+/// `f_jac` (traced through the inverse-dynamics route: RNEA, mass matrix, LTL solve) and `f` (traced
+/// through ABA) are different algorithms for the same dynamics: they must agree to rounding.
+#[test]
+fn hyq_f_jac_returns_the_same_f() {
+    let mut x = [0.0; 36];
+    let mut u = [0.0; 12];
+    for (i, v) in x.iter_mut().enumerate() {
+        *v = 0.2 * ((i as f64) * 0.7).sin();
+    }
+    x[5] = 0.75; // trunk height: feet near the ground, so the contact terms are active
+    for (i, v) in u.iter_mut().enumerate() {
+        *v = 10.0 * ((i as f64) * 1.3).cos();
+    }
+    let (mut f1, mut f2) = ([0.0; 36], [0.0; 36]);
+    let mut a = [[0.0; 36]; 36];
+    let mut b = [[0.0; 36]; 12];
+    hyq::f(&x, &u, &mut f1);
+    hyq::f_jac(&x, &u, &mut f2, &mut a, &mut b);
+    let scale = f1.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    for i in 0..36 {
+        assert!(
+            (f1[i] - f2[i]).abs() <= 1e-12 * scale,
+            "{i}: {} vs {}",
+            f1[i],
+            f2[i]
+        );
+    }
+    // The point is not trivial: the trunk and the joints accelerate.
+    assert!(f1[18..].iter().any(|v| v.abs() > 0.1), "{f1:?}");
+}
