@@ -6,6 +6,7 @@
 //! - [`variant`]: which member of the family runs (M intervals, open or closed loop).
 //! - [`lq`]: the LQ subproblem and its Riccati solution with defects.
 //! - [`solver`]: Algorithm 1.
+//! - [`nmpc`]: Algorithm 2, the NMPC loop split into preparation and feedback phases.
 
 pub mod cost;
 pub mod dynamics;
@@ -13,6 +14,7 @@ pub mod error;
 pub mod integrator;
 pub mod kernels;
 pub mod lq;
+pub mod nmpc;
 pub mod solver;
 pub mod variant;
 
@@ -20,6 +22,9 @@ pub use cost::{Cost, QuadraticTrackingCost, StageQuadratic, TerminalQuadratic};
 pub use dynamics::{ContinuousModel, DiscreteDynamics};
 pub use error::SolverError;
 pub use integrator::{Integrated, IntegratorError, IntegratorSettings, Scheme, Sensitivity};
+pub use nmpc::{
+    CycleTimes, Nmpc, NmpcError, NmpcSettings, OwnedPolicy, PolicyView, RecedingCost, Stationary,
+};
 pub use solver::{
     contraction_rate, InitialGuess, Iterate, IterationOutcome, IterationRecord, LineSearch,
     MeritWeight, PhaseTimes, Problem, Settings, SolveResult, Solver, Status,

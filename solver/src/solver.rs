@@ -315,12 +315,12 @@ struct Workspace<const NX: usize, const NU: usize> {
 
 /// Where the controls inside a shooting interval come from during a rollout:
 /// u_j = u_ref_j + alpha * ff_j + gain_j (x_j - x_ref_j).
-struct Policy<'a, const NX: usize, const NU: usize> {
-    x_ref: &'a [SVector<f64, NX>],
-    u_ref: &'a [SVector<f64, NU>],
-    ff: &'a [SVector<f64, NU>],
-    alpha: f64,
-    gain: &'a [SMatrix<f64, NU, NX>],
+pub(crate) struct Policy<'a, const NX: usize, const NU: usize> {
+    pub(crate) x_ref: &'a [SVector<f64, NX>],
+    pub(crate) u_ref: &'a [SVector<f64, NU>],
+    pub(crate) ff: &'a [SVector<f64, NU>],
+    pub(crate) alpha: f64,
+    pub(crate) gain: &'a [SMatrix<f64, NU, NX>],
 }
 
 /// The solver: problem, settings, thread pool and workspace.
@@ -384,16 +384,7 @@ where
         }
         settings.validate()?;
         let partition = Partition::new(n, settings.variant.interval_count(n)?)?;
-        let pool = if settings.threads == 1 {
-            None
-        } else {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(settings.threads)
-                .stack_size(POOL_STACK_BYTES)
-                .build()
-                .map_err(|e| SolverError::ThreadPool(e.to_string()))?;
-            Some(pool)
-        };
+        let pool = build_pool(settings.threads)?;
         let ws = Workspace {
             x: vec![SVector::zeros(); n + 1],
             u: vec![SVector::zeros(); n],
@@ -439,6 +430,11 @@ where
     /// Current defects d_0..d_{N-1}.
     pub fn defects(&self) -> &[SVector<f64, NX>] {
         &self.ws.lq.d
+    }
+
+    /// The solution of the last LQ subproblem (policy, value function, increments).
+    pub fn lq_solution(&self) -> &LqSolution<NX, NU> {
+        &self.ws.sol
     }
 
     /// Runs Algorithm 1 from `guess` until a stopping test holds.
@@ -541,6 +537,7 @@ where
             &mut ws.x_trial,
             &mut ws.u_trial,
             &mut ws.d_trial,
+            0..self.partition.intervals(),
         ) {
             return Err(SolverError::NonFiniteRollout {
                 iteration: 0,
@@ -609,68 +606,17 @@ where
         } = self;
         let pool = pool.as_ref();
 
-        // Sensitivities, parallel over stages.
-        let t = Instant::now();
-        {
-            let (x, u, dynamics) = (&ws.x, &ws.u, &problem.dynamics);
-            for_each_pair(pool, &mut ws.lq.a, &mut ws.lq.b, |i, a, b| {
-                dynamics.step_with_sensitivities(i, &x[i], &u[i], a, b);
-            });
-        }
-        if let Some(stage) = (0..n).find(|&i| !all_finite(&ws.lq.a[i]) || !all_finite(&ws.lq.b[i]))
-        {
-            return Err(SolverError::NonFiniteRollout {
-                iteration: k,
-                stage,
-            });
-        }
-        times.sensitivities_ms = ms(t);
-
-        // Gauss-Newton cost models, parallel over stages; R_n must be positive definite.
-        let t = Instant::now();
-        {
-            let (x, u, cost) = (&ws.x, &ws.u, &problem.cost);
-            let bad = min_over(pool, &mut ws.lq.stage, |i, m| {
-                cost.stage_quadratic(i, &x[i], &u[i], m);
-                let finite = m.q.is_finite()
-                    && all_finite(&m.q_x)
-                    && all_finite(&m.q_u)
-                    && all_finite(&m.hess_xx)
-                    && all_finite(&m.hess_uu)
-                    && all_finite(&m.hess_ux);
-                if !finite {
-                    Some((i, false))
-                } else if m.hess_uu.cholesky().is_none() {
-                    Some((i, true))
-                } else {
-                    None
-                }
-            });
-            match bad {
-                Some((stage, false)) => {
-                    return Err(SolverError::NonFiniteCost {
-                        iteration: k,
-                        stage,
-                    })
-                }
-                Some((stage, true)) => {
-                    return Err(SolverError::RNotPositiveDefinite {
-                        iteration: k,
-                        stage,
-                    })
-                }
-                None => {}
-            }
-            problem.cost.terminal_quadratic(&x[n], &mut ws.lq.terminal);
-            let t = &ws.lq.terminal;
-            if !(t.q.is_finite() && all_finite(&t.q_x) && all_finite(&t.hess_xx)) {
-                return Err(SolverError::NonFiniteCost {
-                    iteration: k,
-                    stage: n,
-                });
-            }
-        }
-        times.quadratisation_ms = ms(t);
+        approximate(
+            pool,
+            problem,
+            &ws.x,
+            &ws.u,
+            &mut ws.lq,
+            0..n,
+            true,
+            k,
+            &mut times,
+        )?;
 
         let t = Instant::now();
         backward_sweep(&ws.lq, &mut ws.sol).map_err(|e| SolverError::NonFiniteCost {
@@ -735,6 +681,7 @@ where
                 &mut ws.x_trial,
                 &mut ws.u_trial,
                 &mut ws.d_trial,
+                0..partition.intervals(),
             );
             times.rollout_ms += ms(t);
             let outcome = match blown {
@@ -825,11 +772,11 @@ where
     }
 }
 
-fn ms(t: Instant) -> f64 {
+pub(crate) fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
+pub(crate) fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
     m.iter().all(|v| v.is_finite())
 }
 
@@ -855,13 +802,13 @@ fn check_finite<const R: usize>(
 }
 
 /// sum_n |d_n|_1, sequential in stage order.
-fn l1_sum<const NX: usize>(d: &[SVector<f64, NX>]) -> f64 {
+pub(crate) fn l1_sum<const NX: usize>(d: &[SVector<f64, NX>]) -> f64 {
     d.iter().map(|v| v.lp_norm(1)).sum()
 }
 
 /// J = Phi(x_N) + sum_n L_n: stage costs in parallel into per-stage slots, summed sequentially.
 /// Err(stage) if a cost is not finite.
-fn evaluate_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
+pub(crate) fn evaluate_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
     pool: Option<&rayon::ThreadPool>,
     cost: &C,
     x: &[SVector<f64, NX>],
@@ -887,15 +834,19 @@ fn evaluate_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
     Ok(total + terminal)
 }
 
-/// Rolls out every shooting interval from its start state, one parallel task per interval.
+/// Rolls out the shooting intervals `intervals` (a range of interval indices; all of them in
+/// Algorithm 1) from their start states, one parallel task per interval.
 ///
 /// On entry `x[i]`, `u[i]` hold the start of each interval and `u` the open-loop controls; with a closed-loop
 /// `policy` the controls after an interval's first stage are overwritten by the policy. States after the
-/// start are overwritten by the integration, x_N included. On exit `d` holds the defects: zero inside the
-/// intervals and at the end of the last one, F(x_{e-1}, u_{e-1}) - x_e at every other interval end e.
+/// start are overwritten by the integration, x_N included when the last interval is in the range. On exit
+/// `d` holds the defects of the rolled-out intervals: zero inside them and at the end of the last one,
+/// F(x_{e-1}, u_{e-1}) - x_e at every other interval end e (x_e is the next interval's start, which must
+/// be current even when that interval is not rolled out). Stages outside the range are not touched.
 /// Returns the first stage (lowest index, so independent of scheduling) whose state or control is not
 /// finite, if any.
-fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
     pool: Option<&rayon::ThreadPool>,
     p: &Partition,
     dynamics: &D,
@@ -903,8 +854,13 @@ fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
     x: &mut [SVector<f64, NX>],
     u: &mut [SVector<f64, NU>],
     d: &mut [SVector<f64, NX>],
+    intervals: std::ops::Range<usize>,
 ) -> Option<usize> {
     let n = p.stages();
+    let (i0, i1) = (intervals.start, intervals.end.min(p.intervals()));
+    if i0 >= i1 {
+        return None;
+    }
     // One interval: x, u, d are the interval's slices, `s` its first stage. The end state goes to d[last].
     let run = |xs: &mut [SVector<f64, NX>],
                us: &mut [SVector<f64, NU>],
@@ -933,13 +889,15 @@ fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
         }
         None
     };
-    let split = p.short_count() * p.short_len();
+    // Stages [s0, s1) of the range; the short intervals end at `split`, the long ones follow.
+    let (s0, s1) = (p.start(i0), p.start(i1));
+    let split = (p.short_count() * p.short_len()).clamp(s0, s1);
     let (l, long) = (p.short_len(), p.short_len() + 1);
-    let (x1, x2) = x[..n].split_at_mut(split);
-    let (u1, u2) = u.split_at_mut(split);
-    let (d1, d2) = d.split_at_mut(split);
+    let (x1, x2) = x[s0..s1].split_at_mut(split - s0);
+    let (u1, u2) = u[s0..s1].split_at_mut(split - s0);
+    let (d1, d2) = d[s0..s1].split_at_mut(split - s0);
     let blown = match (
-        min_over_intervals(pool, x1, u1, d1, l, 0, &run),
+        min_over_intervals(pool, x1, u1, d1, l, s0, &run),
         min_over_intervals(pool, x2, u2, d2, long, split, &run),
     ) {
         (Some(a), Some(b)) => Some(a.min(b)),
@@ -949,17 +907,120 @@ fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
         return blown;
     }
     // Interval ends, sequentially: defects against the next start, and x_N from the last interval.
-    for i in 1..p.intervals() {
-        let e = p.start(i);
-        d[e - 1] -= x[e];
+    for i in i0 + 1..=i1 {
+        if i < p.intervals() {
+            let e = p.start(i);
+            d[e - 1] -= x[e];
+        }
     }
-    x[n] = d[n - 1];
-    d[n - 1].fill(0.0);
+    if i1 == p.intervals() {
+        x[n] = d[n - 1];
+        d[n - 1].fill(0.0);
+    }
     None
 }
 
+/// The solver's thread pool: `None` for one thread (all work on the caller's thread).
+pub(crate) fn build_pool(threads: usize) -> Result<Option<rayon::ThreadPool>, SolverError> {
+    if threads <= 1 {
+        return Ok(None);
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .stack_size(POOL_STACK_BYTES)
+        .build()
+        .map(Some)
+        .map_err(|e| SolverError::ThreadPool(e.to_string()))
+}
+
+/// The LQ data of stages `stages` at (x, u): sensitivities A_n, B_n (parallel over stages), then the
+/// Gauss-Newton cost models (parallel over stages; R_n must be positive definite), and with `terminal`
+/// the terminal model at x_N. Errors name `iteration` and the lowest offending stage of the range.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn approximate<D, C, const NX: usize, const NU: usize>(
+    pool: Option<&rayon::ThreadPool>,
+    problem: &Problem<D, C, NX, NU>,
+    x: &[SVector<f64, NX>],
+    u: &[SVector<f64, NU>],
+    lq: &mut LqProblem<NX, NU>,
+    stages: std::ops::Range<usize>,
+    terminal: bool,
+    iteration: usize,
+    times: &mut PhaseTimes,
+) -> Result<(), SolverError>
+where
+    D: DiscreteDynamics<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    let k = iteration;
+    let n = problem.stages;
+    let (s0, s1) = (stages.start.min(n), stages.end.min(n));
+    let t = Instant::now();
+    {
+        let dynamics = &problem.dynamics;
+        for_each_pair(pool, &mut lq.a[s0..s1], &mut lq.b[s0..s1], |j, a, b| {
+            let i = s0 + j;
+            dynamics.step_with_sensitivities(i, &x[i], &u[i], a, b);
+        });
+    }
+    if let Some(stage) = (s0..s1).find(|&i| !all_finite(&lq.a[i]) || !all_finite(&lq.b[i])) {
+        return Err(SolverError::NonFiniteRollout {
+            iteration: k,
+            stage,
+        });
+    }
+    times.sensitivities_ms += ms(t);
+
+    let t = Instant::now();
+    let cost = &problem.cost;
+    let bad = min_over(pool, &mut lq.stage[s0..s1], |j, m| {
+        let i = s0 + j;
+        cost.stage_quadratic(i, &x[i], &u[i], m);
+        let finite = m.q.is_finite()
+            && all_finite(&m.q_x)
+            && all_finite(&m.q_u)
+            && all_finite(&m.hess_xx)
+            && all_finite(&m.hess_uu)
+            && all_finite(&m.hess_ux);
+        if !finite {
+            Some((i, false))
+        } else if m.hess_uu.cholesky().is_none() {
+            Some((i, true))
+        } else {
+            None
+        }
+    });
+    match bad {
+        Some((stage, false)) => {
+            return Err(SolverError::NonFiniteCost {
+                iteration: k,
+                stage,
+            })
+        }
+        Some((stage, true)) => {
+            return Err(SolverError::RNotPositiveDefinite {
+                iteration: k,
+                stage,
+            })
+        }
+        None => {}
+    }
+    if terminal {
+        cost.terminal_quadratic(&x[n], &mut lq.terminal);
+        let t = &lq.terminal;
+        if !(t.q.is_finite() && all_finite(&t.q_x) && all_finite(&t.hess_xx)) {
+            return Err(SolverError::NonFiniteCost {
+                iteration: k,
+                stage: n,
+            });
+        }
+    }
+    times.quadratisation_ms += ms(t);
+    Ok(())
+}
+
 /// Calls `f(n, &mut a[n], &mut b[n])` for every stage n, in the pool if there is one.
-fn for_each_pair<A: Send, B: Send>(
+pub(crate) fn for_each_pair<A: Send, B: Send>(
     pool: Option<&rayon::ThreadPool>,
     a: &mut [A],
     b: &mut [B],
