@@ -72,17 +72,19 @@ pub fn trace_f_jac<M: GenericModel>(
     let (nx, nu) = (model.nx(), model.nu());
     check_point(point, nx + nu)?;
     trace::trace(point, true, |inputs| {
-        if let Some(out) = provided(model, inputs) {
-            return out;
-        }
-        let mut out = match seeding {
-            Seeding::Columns => columns(model, inputs),
-            Seeding::Chunks8 => chunks::<8, M>(model, inputs),
-            Seeding::Chunks16 => chunks::<16, M>(model, inputs),
+        let mut out = match provided(model, inputs) {
+            Some(out) => out,
+            None => match seeding {
+                Seeding::Columns => columns(model, inputs),
+                Seeding::Chunks8 => chunks::<8, M>(model, inputs),
+                Seeding::Chunks16 => chunks::<16, M>(model, inputs),
+            },
         };
-        // f itself from a plain pass, not from the duals' real parts: num-dual divides by multiplying
-        // with a reciprocal, so the real parts can differ from `eval` on f64 in the last bit. With this,
-        // `f_jac`'s f is bit for bit `f` (and the generic f64 code); the pass shares all else.
+        // f itself from a plain pass of `eval`, not from the duals' real parts (num-dual divides by
+        // multiplying with a reciprocal) nor from a model's own Jacobian route (which may compute f
+        // another way, e.g. inverse dynamics instead of ABA): so `f_jac`'s f is bit for bit `f` and the
+        // generic f64 code, and a step with sensitivities lands where a plain step does. The pass
+        // shares every common subexpression with the Jacobian code.
         let mut f = vec![Tracer::constant(0.0); nx];
         model.eval(&inputs[..nx], &inputs[nx..], &mut f);
         out[..nx].copy_from_slice(&f);
