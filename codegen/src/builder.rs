@@ -100,7 +100,7 @@ pub struct ModelReport {
     /// Operations of `f_jac` after simplification and dead-code removal.
     pub ops_f_jac: usize,
     /// Operations of `jac` when emitted on its own (`None`: `jac` calls `f_jac`, which it would share
-    /// more than 90% of the work with).
+    /// more than 75% of the work with).
     pub ops_jac: Option<usize>,
     /// Structurally non-zero entries of A_c (of nx^2) and B_c (of nx nu).
     pub nnz_a: usize,
@@ -352,7 +352,9 @@ impl<'a> Builder<'a> {
         let f_only = f_graph.pruned(&(0..nx).collect::<Vec<_>>());
         let jac_idx: Vec<usize> = layout.a().chain(layout.b()).collect();
         let jac_only = full.pruned(&jac_idx);
-        let separate_jac = jac_only.op_count() * 10 <= f_jac.op_count() * 9;
+        // A separate `jac` duplicates its code (compile time grows with it) to save f_jac's share of f:
+        // worth it only when that share is at least a quarter.
+        let separate_jac = jac_only.op_count() * 4 <= f_jac.op_count() * 3;
         let nnz = |range: std::ops::Range<usize>| {
             range
                 .filter(|&k| !matches!(full.outputs()[k], Operand::Const(c) if c == 0.0))
