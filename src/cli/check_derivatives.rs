@@ -10,7 +10,8 @@
 //!   (one pass per input direction);
 //! - `jac_vs_fd`: the generated A_c, B_c against central differences of the generic `f64` model;
 //! - `step_jac_vs_fd`: the discrete A_n, B_n (the generated model in the solver's integrator, the
-//!   Builder's scheme and sub-steps, dt = 0.01 s) against central differences of the discrete step F.
+//!   Builder's scheme and sub-steps, dt = 0.01 s, HyQ 1 ms) against central differences of the
+//!   discrete step F.
 //!
 //! Central differences use the step h_j = 1e-6 max(1, |z_j|) on input j; their error is about
 //! h^2 |f'''| / 6 + eps |f| / h, i.e. 1e-9 to 1e-8 on these models.
@@ -18,20 +19,35 @@
 use super::CliResult;
 use gnms_codegen::models::{CartPole, ScalarSystem};
 use gnms_codegen::GenericModel;
-use gnms_generated::{cartpole, cartpole_split, scalar};
+use gnms_generated::{arm6, cartpole, cartpole_split, double_pendulum, hyq, scalar};
 use gnms_solver::{ContinuousModel, DiscreteDynamics};
 use nalgebra::{SMatrix, SVector};
 use num_dual::Dual64;
 
 /// Models this command knows.
-const MODELS: &[&str] = &["scalar", "cartpole", "cartpole_split"];
+const MODELS: &[&str] = &[
+    "scalar",
+    "cartpole",
+    "cartpole_split",
+    "hyq",
+    "arm6",
+    "double_pendulum",
+];
+
+/// Where the robots' model files are (their generic dynamics are read from the URDF at run time).
+const MODELS_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models");
 
 /// Control interval of the discrete check.
 const DT: f64 = 0.01;
 
+/// HyQ's control interval in the discrete check: the trot problem's 1 ms. Its stiff contact springs
+/// and light shanks make one RK4 step of 10 ms unstable (the step grows by 1e14), so differences of
+/// F there would check nothing.
+const DT_HYQ: f64 = 0.001;
+
 #[derive(clap::Args)]
 pub struct CheckDerivativesArgs {
-    /// Shipped model: scalar, cartpole or cartpole_split.
+    /// Shipped model: scalar, cartpole, cartpole_split, hyq, arm6 or double_pendulum.
     pub model: String,
     /// Number of random states/controls.
     #[arg(long, default_value_t = 100)]
@@ -99,6 +115,8 @@ struct Spec<'a, M, C, const NX: usize, const NU: usize> {
     f: GenF<NX, NU>,
     continuous: C,
     discrete: &'a dyn DiscreteDynamics<NX, NU>,
+    /// Centre of the sampling box of the states (controls: centred at zero).
+    centre_x: [f64; NX],
     /// Half-widths of the sampling box of the states and of the controls.
     half_x: [f64; NX],
     half_u: [f64; NU],
@@ -131,8 +149,8 @@ fn check<M: GenericModel, C: ContinuousModel<NX, NU>, const NX: usize, const NU:
     for _ in 0..samples {
         let mut x = [0.0; NX];
         let mut u = [0.0; NU];
-        for (v, h) in x.iter_mut().zip(&spec.half_x) {
-            *v = h * (2.0 * rng.uniform() - 1.0);
+        for ((v, h), c) in x.iter_mut().zip(&spec.half_x).zip(&spec.centre_x) {
+            *v = c + h * (2.0 * rng.uniform() - 1.0);
         }
         for (v, h) in u.iter_mut().zip(&spec.half_u) {
             *v = h * (2.0 * rng.uniform() - 1.0);
@@ -227,6 +245,7 @@ pub fn check_model(
                 continuous: scalar::ScalarModel,
                 discrete: &discrete,
                 // |x| <= 2, |u| <= 5: around the paper's x(0) = 1.5 and target 0.
+                centre_x: [0.0],
                 half_x: [2.0],
                 half_u: [5.0],
             };
@@ -243,6 +262,7 @@ pub fn check_model(
                     f: cartpole::f,
                     continuous: cartpole::CartpoleModel,
                     discrete: &discrete,
+                    centre_x: [0.0; 4],
                     half_x,
                     half_u,
                 };
@@ -254,14 +274,101 @@ pub fn check_model(
                     f: cartpole_split::f,
                     continuous: cartpole_split::CartpoleSplitModel,
                     discrete: &discrete,
+                    centre_x: [0.0; 4],
                     half_x,
                     half_u,
                 };
                 check(model, spec, samples, seed)
             }
         }
+        "hyq" => {
+            let generic = shipped_robot("hyq")?;
+            let discrete = hyq::discrete(DT_HYQ)?;
+            let (centre_x, half_x) = hyq_box(&generic)?;
+            let spec = Spec {
+                generic: &generic,
+                f: hyq::f,
+                continuous: hyq::HyqModel,
+                discrete: &discrete,
+                centre_x,
+                half_x,
+                // Joint torques up to 50 N m (the standing torques are below 40 N m).
+                half_u: [50.0; 12],
+            };
+            check(model, spec, samples, seed)
+        }
+        "arm6" => {
+            let generic = shipped_robot("arm6")?;
+            let discrete = arm6::discrete(DT)?;
+            // Joint angles |q| <= pi, rates <= 2 rad/s, torques <= 20 N m.
+            let mut half_x = [std::f64::consts::PI; 12];
+            half_x[6..].fill(2.0);
+            let spec = Spec {
+                generic: &generic,
+                f: arm6::f,
+                continuous: arm6::Arm6Model,
+                discrete: &discrete,
+                centre_x: [0.0; 12],
+                half_x,
+                half_u: [20.0; 6],
+            };
+            check(model, spec, samples, seed)
+        }
+        "double_pendulum" => {
+            let generic = shipped_robot("double_pendulum")?;
+            let discrete = double_pendulum::discrete(DT)?;
+            // |angles| <= pi, rates <= 3 rad/s, torques <= 2 N m.
+            let pi = std::f64::consts::PI;
+            let spec = Spec {
+                generic: &generic,
+                f: double_pendulum::f,
+                continuous: double_pendulum::DoublePendulumModel,
+                discrete: &discrete,
+                centre_x: [0.0; 4],
+                half_x: [pi, pi, 3.0, 3.0],
+                half_u: [2.0; 2],
+            };
+            check(model, spec, samples, seed)
+        }
         _ => return Err(unknown().into()),
     })
+}
+
+/// The generic model a shipped robot was generated from (same file, same snapped rotations).
+fn shipped_robot(name: &str) -> Result<gnms_codegen::rbd::Robot, Box<dyn std::error::Error>> {
+    Ok(gnms_codegen::shipped::robot(
+        std::path::Path::new(MODELS_DIR),
+        name,
+    )?)
+}
+
+/// HyQ's sampling box: around the standing posture of the trot problem with the trunk at the height
+/// where the lowest foot touches the ground, so that the contact springs and dampers are sampled from
+/// lifted feet to feet a few centimetres into the ground (the exponential springs make deeper
+/// points meaningless: 10 cm deep, a foot carries 5e6 N): trunk height +-2 cm, Euler angles
+/// +-0.05 rad, joints +-0.1 rad, trunk rates +-0.5 (rad)/s, joint rates +-2 rad/s.
+fn hyq_box(
+    robot: &gnms_codegen::rbd::Robot,
+) -> Result<([f64; 36], [f64; 36]), Box<dyn std::error::Error>> {
+    use gnms::paper::trot::{foot_positions, FRONT_STAND, HIND_STAND, Q};
+    let mut centre = [0.0; 36];
+    for leg in 0..4 {
+        let stand = if leg < 2 { FRONT_STAND } else { HIND_STAND };
+        centre[Q + 3 * leg..Q + 3 * leg + 3].copy_from_slice(&stand);
+    }
+    let lowest = foot_positions(robot, &nalgebra::SVector::from(centre))?
+        .iter()
+        .map(|p| p[2])
+        .fold(f64::INFINITY, f64::min);
+    centre[5] = -lowest;
+    let mut half = [0.0; 36];
+    half[..3].fill(0.05);
+    half[3..5].fill(0.5);
+    half[5] = 0.02;
+    half[6..18].fill(0.1);
+    half[18..24].fill(0.5);
+    half[24..].fill(2.0);
+    Ok((centre, half))
 }
 
 pub fn run(args: CheckDerivativesArgs) -> CliResult {
