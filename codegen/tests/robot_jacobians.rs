@@ -1,6 +1,6 @@
 //! The robot models go through the code generator's Jacobian path: f, A_c and B_c of the traced graph
-//! (duals over the tracer through the rigid-body dynamics with contacts) equal run-time `Dual64`
-//! derivatives of the same `eval` away from the trace point, to 1e-12 relative.
+//! (the robot's own inverse-dynamics route, `eval_jacobians`, with contacts) equal run-time `Dual64`
+//! derivatives pushed through its `eval` (ABA) away from the trace point, to 1e-12 relative.
 
 use gnms_codegen::derive::{trace_f_jac, Layout};
 use gnms_codegen::rbd::Robot;
