@@ -1,0 +1,736 @@
+//! Fig. 7 (Sec. IV-D): HyQ trotting under NMPC in closed loop, for iLQR, GNMS, GNMS(25) and
+//! iLQR-GNMS(25): accumulated intermediate cost relative to iLQR and the average NMPC frequency.
+//!
+//! Setting: MPC dt = 4 ms (RK4, 4 sub-steps of 1 ms, exact sensitivities), N = 125 (0.5 s), one
+//! Gauss-Newton iteration per cycle, the rollouts, sensitivities and cost models on all cores; the plant
+//! is the same model with RK4 at 4 steps per 1 ms control tick ([`super::plant`], which also documents
+//! the simulated real-time clock). The task is the trot of [`super::trot`] made receding: the same
+//! weights, the joint reference `trot::joint_reference` at absolute time, trotting in place without
+//! end; the terminal cost pulls toward the reference at the horizon's end with the trot's final
+//! weights. Every algorithm starts from the same state (the settled stand) and from the same
+//! controller state ([`initial_solution`]: the first horizon solved offline, as a robot would before
+//! switching the controller on).
+//!
+//! Fell: the trunk lower than [`Fig7Config::fall_height`] or rolled/pitched beyond
+//! [`Fig7Config::fall_tilt`]; the run then stops and its cost covers the simulated part only.
+//! mpc_hz = 1000 / mean(cycle_ms), cycle_ms the measured computation of one cycle (shift + prepare +
+//! feedback): the rate the controller sustains on this machine, as the paper's "average MPC frequency".
+
+use super::plant::{simulate, PlantModel, SimConfig, SimResult, TaskCost};
+use super::trot::{
+    self, joint_reference, Control, Stand, State, NU, NX, OMEGA, Q, QD, WF_JOINT, WF_POSE, WF_VEL,
+    W_BASE_VEL, W_JOINT, W_JOINT_VEL, W_ORIENT, W_POS_XY, W_POS_Z, W_TORQUE,
+};
+use gnms_solver::{
+    Cost, InitialGuess, Integrated, IntegratorSettings, Nmpc, NmpcError, NmpcSettings, Problem,
+    RecedingCost, Scheme, Sensitivity, Settings, Solver, SolverError, StageQuadratic,
+    TerminalQuadratic, Variant,
+};
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Errors of the experiment.
+#[derive(Debug, thiserror::Error)]
+pub enum Fig7Error {
+    #[error(transparent)]
+    Trot(#[from] trot::TrotError),
+    #[error("NMPC: {0}")]
+    Nmpc(#[from] NmpcError),
+    #[error("solver: {0}")]
+    Solver(#[from] SolverError),
+    #[error("integrator: {0}")]
+    Integrator(#[from] gnms_solver::IntegratorError),
+    #[error("cannot write {path}: {msg}")]
+    Io { path: String, msg: String },
+    #[error("plot {path}: {msg}")]
+    Plot { path: String, msg: String },
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("bad option {name} = {value}: {why}")]
+    Option {
+        name: &'static str,
+        value: String,
+        why: &'static str,
+    },
+}
+
+/// Settings of the experiment (defaults: the paper's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fig7Config {
+    /// Simulated seconds per algorithm (paper: 18).
+    pub duration: f64,
+    /// MPC stage length (paper: 4 ms).
+    pub dt: f64,
+    /// MPC horizon N (paper: 125).
+    pub stages: usize,
+    /// RK4 sub-steps per MPC stage in the controller's model.
+    pub substeps: usize,
+    /// RK4 steps of the plant per 1 ms control tick.
+    pub plant_substeps: usize,
+    pub threads: usize,
+    /// Plant trunk mass / model trunk mass (1: no mismatch).
+    pub mass_scale: f64,
+    pub algorithms: Vec<Variant>,
+    pub iterations_per_cycle: usize,
+    /// Iteration limit of the offline solve of the first horizon ([`initial_solution`]).
+    pub warmup_iterations: usize,
+    pub fall_height: f64,
+    pub fall_tilt: f64,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+impl Default for Fig7Config {
+    fn default() -> Self {
+        Self {
+            duration: 18.0,
+            dt: 0.004,
+            stages: 125,
+            substeps: 4,
+            plant_substeps: 4,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            mass_scale: 1.0,
+            algorithms: vec![
+                Variant::ilqr(),
+                Variant::gnms(),
+                Variant::gnms_m(25),
+                Variant::ilqr_gnms(25),
+            ],
+            iterations_per_cycle: 1,
+            warmup_iterations: 30,
+            fall_height: 0.35,
+            fall_tilt: 0.8,
+            progress: true,
+        }
+    }
+}
+
+/// One run in summary.json (the fields of issue 5, no more).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CycleMs {
+    pub median: f64,
+    pub p99: f64,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Fig7Run {
+    pub algorithm: String,
+    pub relative_cost: f64,
+    pub mpc_hz: f64,
+    pub cycle_ms: CycleMs,
+    pub threads: usize,
+    pub fell: bool,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Fig7Summary {
+    pub experiment: &'static str,
+    pub runs: Vec<Fig7Run>,
+}
+
+/// The receding trot cost: stage n of the horizon is absolute stage `start + n` of an endless trot.
+#[derive(Debug, Clone)]
+pub struct RecedingTrot {
+    stand: Stand,
+    dt: f64,
+    stages: usize,
+    start: u64,
+    q_run: State,
+    r_run: f64,
+    q_final: State,
+    /// The state references of the current horizon, N + 1 entries.
+    x_ref: Vec<State>,
+}
+
+impl RecedingTrot {
+    pub fn new(stand: Stand, dt: f64, stages: usize) -> Self {
+        let mut q = State::zeros();
+        for i in 0..3 {
+            q[i] = W_ORIENT;
+        }
+        q[3] = W_POS_XY;
+        q[4] = W_POS_XY;
+        q[5] = W_POS_Z;
+        for i in 0..12 {
+            q[Q + i] = W_JOINT;
+            q[QD + i] = W_JOINT_VEL;
+        }
+        for i in OMEGA..QD {
+            q[i] = W_BASE_VEL;
+        }
+        let mut qf = State::zeros();
+        for i in 0..6 {
+            qf[i] = WF_POSE;
+        }
+        for i in 0..12 {
+            qf[Q + i] = WF_JOINT;
+        }
+        for i in OMEGA..NX {
+            qf[i] = WF_VEL;
+        }
+        let mut c = Self {
+            stand,
+            dt,
+            stages,
+            start: 0,
+            q_run: q * dt,
+            r_run: W_TORQUE * dt,
+            q_final: qf,
+            x_ref: Vec::with_capacity(stages + 1),
+        };
+        c.refresh();
+        c
+    }
+
+    /// The reference state at absolute stage j: the stand with the trot's joint reference, zero
+    /// velocities. The gait never ends (its end time is pushed to infinity).
+    pub fn reference(&self, j: u64) -> State {
+        let mut xr = self.stand.x;
+        let q = joint_reference(
+            &self.stand.x.as_slice()[Q..Q + 12],
+            j as f64 * self.dt,
+            f64::INFINITY,
+        );
+        xr.fixed_rows_mut::<12>(Q).copy_from_slice(&q);
+        for i in OMEGA..NX {
+            xr[i] = 0.0;
+        }
+        xr
+    }
+
+    fn refresh(&mut self) {
+        self.x_ref.clear();
+        for n in 0..=self.stages {
+            let r = self.reference(self.start + n as u64);
+            self.x_ref.push(r);
+        }
+    }
+
+    fn running_at(&self, xr: &State, x: &State, u: &Control) -> f64 {
+        let ex = x - xr;
+        let eu = u - self.stand.u;
+        0.5 * (ex.component_mul(&self.q_run).dot(&ex) + self.r_run * eu.norm_squared())
+    }
+}
+
+impl Cost<NX, NU> for RecedingTrot {
+    fn stage(&self, n: usize, x: &State, u: &Control) -> f64 {
+        self.running_at(&self.x_ref[n], x, u)
+    }
+
+    fn stage_quadratic(&self, n: usize, x: &State, u: &Control, out: &mut StageQuadratic<NX, NU>) {
+        let ex = x - self.x_ref[n];
+        let eu = u - self.stand.u;
+        out.q_x = ex.component_mul(&self.q_run);
+        out.q_u = eu * self.r_run;
+        out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
+        out.hess_xx = nalgebra::SMatrix::from_diagonal(&self.q_run);
+        out.hess_uu = nalgebra::SMatrix::identity() * self.r_run;
+        out.hess_ux.fill(0.0);
+    }
+
+    fn terminal(&self, x: &State) -> f64 {
+        let e = x - self.x_ref[self.stages];
+        0.5 * e.component_mul(&self.q_final).dot(&e)
+    }
+
+    fn terminal_quadratic(&self, x: &State, out: &mut TerminalQuadratic<NX>) {
+        let e = x - self.x_ref[self.stages];
+        out.q_x = e.component_mul(&self.q_final);
+        out.q = 0.5 * out.q_x.dot(&e);
+        out.hess_xx = nalgebra::SMatrix::from_diagonal(&self.q_final);
+    }
+
+    fn stages(&self) -> Option<usize> {
+        Some(self.stages)
+    }
+}
+
+impl RecedingCost<NX, NU> for RecedingTrot {
+    fn advance(&mut self, stages: usize) {
+        self.start += stages as u64;
+        self.refresh();
+    }
+}
+
+impl TaskCost for RecedingTrot {
+    fn running(&self, stage: u64, x: &State, u: &Control) -> f64 {
+        self.running_at(&self.reference(stage), x, u)
+    }
+
+    fn joint_reference(&self, stage: u64) -> [f64; 12] {
+        let r = self.reference(stage);
+        let mut q = [0.0; 12];
+        q.copy_from_slice(&r.as_slice()[Q..Q + 12]);
+        q
+    }
+}
+
+/// The controller's model: the generated HyQ dynamics over `dt` with `substeps` RK4 steps.
+pub type MpcDynamics = Integrated<gnms_generated::hyq::HyqModel>;
+
+/// One algorithm's closed-loop run, with everything needed for the summary and the plots.
+pub struct AlgorithmRun {
+    pub variant: Variant,
+    pub result: SimResult,
+}
+
+/// The controller's discrete model.
+fn mpc_dynamics(config: &Fig7Config) -> Result<MpcDynamics, Fig7Error> {
+    Ok(Integrated::new(
+        gnms_generated::hyq::HyqModel,
+        IntegratorSettings {
+            scheme: Scheme::Rk4,
+            substeps: config.substeps,
+            dt: config.dt,
+            sensitivity: Sensitivity::Exact,
+        },
+    )?)
+}
+
+/// The controller state every algorithm starts from: the first horizon's problem solved offline
+/// (GNMS with the merit line search, from the stand's PD rollout, at most
+/// [`Fig7Config::warmup_iterations`] iterations), with its Riccati gains as the feedback law.
+pub fn initial_solution(
+    config: &Fig7Config,
+    stand: &Stand,
+) -> Result<InitialGuess<NX, NU>, Fig7Error> {
+    let dynamics = mpc_dynamics(config)?;
+    let guess = trot::pd_rollout(&dynamics, stand, config.stages)?;
+    let problem = Problem {
+        dynamics,
+        cost: RecedingTrot::new(stand.clone(), config.dt, config.stages),
+        x0: stand.x,
+        stages: config.stages,
+    };
+    let settings = Settings {
+        variant: Variant::gnms(),
+        max_iterations: config.warmup_iterations,
+        threads: config.threads,
+        ..Settings::default()
+    };
+    let res = Solver::new(problem, settings)?.solve(&guess)?;
+    log::info!(
+        "fig7 start: {:?} after {} iterations, cost {:.4e}",
+        res.status,
+        res.iterations.len() - 1,
+        res.last().cost
+    );
+    Ok(InitialGuess {
+        x: res.x,
+        u: res.u,
+        feedback: Some(res.feedback),
+    })
+}
+
+/// Runs one algorithm in closed loop from `start`.
+pub fn run_one(
+    config: &Fig7Config,
+    variant: Variant,
+    stand: &Stand,
+    start: &InitialGuess<NX, NU>,
+    plant: &PlantModel,
+    bar: Option<&indicatif::ProgressBar>,
+) -> Result<SimResult, Fig7Error> {
+    let dynamics = mpc_dynamics(config)?;
+    let cost = RecedingTrot::new(stand.clone(), config.dt, config.stages);
+    let task = cost.clone();
+    let problem = Problem {
+        dynamics,
+        cost,
+        x0: stand.x,
+        stages: config.stages,
+    };
+    let mut nmpc = Nmpc::new(
+        problem,
+        NmpcSettings {
+            variant,
+            iterations_per_cycle: config.iterations_per_cycle,
+            threads: config.threads,
+        },
+    )?;
+    nmpc.warm_start(start)?;
+    let sim = SimConfig {
+        duration: config.duration,
+        dt: config.dt,
+        tick: 1e-3,
+        substeps: config.plant_substeps,
+        fall_height: config.fall_height,
+        fall_tilt: config.fall_tilt,
+    };
+    let res = simulate(&mut nmpc, plant, &task, stand.x, &sim, |ticks| {
+        if let Some(b) = bar {
+            b.set_position(ticks);
+        }
+    })?;
+    Ok(res)
+}
+
+fn validate(c: &Fig7Config) -> Result<(), Fig7Error> {
+    let bad = |name, value: String, why| Err(Fig7Error::Option { name, value, why });
+    if !(c.duration.is_finite() && c.duration > 0.0) {
+        return bad("duration", c.duration.to_string(), "must be positive");
+    }
+    if !(c.dt.is_finite() && c.dt >= 1e-3) || ((c.dt / 1e-3).round() * 1e-3 - c.dt).abs() > 1e-12 {
+        return bad(
+            "dt",
+            c.dt.to_string(),
+            "must be a whole number of 1 ms ticks",
+        );
+    }
+    if c.stages < 2 {
+        return bad("stages", c.stages.to_string(), "need at least 2 stages");
+    }
+    if c.algorithms.is_empty() {
+        return bad("algorithms", String::new(), "need at least one algorithm");
+    }
+    if c.substeps == 0 || c.plant_substeps == 0 {
+        return bad("substeps", "0".into(), "need at least one sub-step");
+    }
+    Ok(())
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let k = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
+    sorted[k.min(sorted.len() - 1)]
+}
+
+/// Runs every algorithm, writes summary.json, fig7_runs.csv, fig7_trajectories.csv, fig7.svg and
+/// fig7_trajectories.svg into `out`, prints a table and returns the summary.
+pub fn run(config: &Fig7Config, out: &Path) -> Result<Fig7Summary, Fig7Error> {
+    validate(config)?;
+    let robot = trot::robot()?;
+    let model = gnms_generated::hyq::HyqModel;
+    let stand = trot::settle(&robot, &model, 1e-3, 1)?;
+    let plant = PlantModel::with_trunk_mass_scale(config.mass_scale)?;
+    let start = initial_solution(config, &stand)?;
+    let mut runs = Vec::new();
+    let multi = indicatif::MultiProgress::new();
+    if !config.progress {
+        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let ticks = (config.duration / 1e-3).round() as u64;
+    for &variant in &config.algorithms {
+        let bar = multi.add(indicatif::ProgressBar::new(ticks));
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{prefix:>14} [{bar:40}] {pos}/{len} ms simulated ({elapsed})",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar.set_prefix(variant.to_string());
+        let result = run_one(config, variant, &stand, &start, &plant, Some(&bar))?;
+        bar.finish();
+        runs.push(AlgorithmRun { variant, result });
+    }
+    let summary = summarise(config, &runs);
+    write_outputs(config, &runs, &summary, out)?;
+    print_table(config, &runs, &summary);
+    Ok(summary)
+}
+
+/// summary.json from the runs: relative cost against the iLQR run (or the first run without one).
+pub fn summarise(config: &Fig7Config, runs: &[AlgorithmRun]) -> Fig7Summary {
+    let base = runs
+        .iter()
+        .find(|r| r.variant == Variant::ilqr())
+        .or(runs.first())
+        .map_or(f64::NAN, |r| r.result.accumulated_cost);
+    let runs = runs
+        .iter()
+        .map(|r| {
+            let mut c = r.result.cycle_ms.clone();
+            c.sort_by(f64::total_cmp);
+            let mean = c.iter().sum::<f64>() / c.len().max(1) as f64;
+            Fig7Run {
+                algorithm: r.variant.to_string(),
+                relative_cost: r.result.accumulated_cost / base,
+                mpc_hz: 1000.0 / mean,
+                cycle_ms: CycleMs {
+                    median: percentile(&c, 50.0),
+                    p99: percentile(&c, 99.0),
+                },
+                threads: config.threads,
+                fell: r.result.fell,
+            }
+        })
+        .collect();
+    Fig7Summary {
+        experiment: "fig7",
+        runs,
+    }
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Fig7Error + '_ {
+    move |e| Fig7Error::Io {
+        path: path.display().to_string(),
+        msg: e.to_string(),
+    }
+}
+
+fn write(path: &Path, text: &str) -> Result<(), Fig7Error> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(io_err(path))?;
+    }
+    std::fs::write(path, text).map_err(io_err(path))
+}
+
+fn write_outputs(
+    config: &Fig7Config,
+    runs: &[AlgorithmRun],
+    summary: &Fig7Summary,
+    out: &Path,
+) -> Result<(), Fig7Error> {
+    write(
+        &out.join("summary.json"),
+        &(serde_json::to_string_pretty(summary)? + "\n"),
+    )?;
+    let mut csv = String::from(
+        "algorithm,accumulated_cost,relative_cost,simulated_s,cycles,mpc_hz,effective_hz,\
+         cycle_ms_median,cycle_ms_p99,feedback_ms_median,late_cycles,threads,fell,stopped\n",
+    );
+    for (r, s) in runs.iter().zip(&summary.runs) {
+        let mut fb = r.result.feedback_ms.clone();
+        fb.sort_by(f64::total_cmp);
+        csv += &format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            s.algorithm,
+            r.result.accumulated_cost,
+            s.relative_cost,
+            r.result.simulated_s,
+            r.result.cycles,
+            s.mpc_hz,
+            r.result.cycles as f64 / r.result.simulated_s.max(1e-9),
+            s.cycle_ms.median,
+            s.cycle_ms.p99,
+            percentile(&fb, 50.0),
+            r.result.late_cycles,
+            config.threads,
+            s.fell,
+            r.result
+                .stopped
+                .clone()
+                .unwrap_or_default()
+                .replace(',', ";"),
+        );
+    }
+    write(&out.join("fig7_runs.csv"), &csv)?;
+    let mut traj = String::from("algorithm,t,trunk_z,roll,pitch");
+    for leg in ["lf", "rf", "lh", "rh"] {
+        for j in ["haa", "hfe", "kfe"] {
+            traj += &format!(",{leg}_{j}");
+        }
+    }
+    traj += ",lf_hfe_ref,lh_hfe_ref\n";
+    for r in runs {
+        for (row, rf) in r.result.trace.iter().zip(&r.result.trace_ref) {
+            traj += &r.variant.to_string();
+            for v in row {
+                traj += &format!(",{v}");
+            }
+            traj += &format!(",{},{}\n", rf[1], rf[7]);
+        }
+    }
+    write(&out.join("fig7_trajectories.csv"), &traj)?;
+    plot_bars(&out.join("fig7.svg"), summary)?;
+    plot_trajectories(&out.join("fig7_trajectories.svg"), runs)?;
+    Ok(())
+}
+
+fn plot_err(path: &Path) -> impl Fn(String) -> Fig7Error + '_ {
+    move |msg| Fig7Error::Plot {
+        path: path.display().to_string(),
+        msg,
+    }
+}
+
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+
+/// Fig. 7: relative accumulated cost (left) and average NMPC frequency (right), one bar per algorithm.
+fn plot_bars(path: &Path, s: &Fig7Summary) -> Result<(), Fig7Error> {
+    let e = plot_err(path);
+    let root = SVGBackend::new(path, (1000, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(x.to_string()))?;
+    let (left, right) = root.split_horizontally(500);
+    let n = s.runs.len();
+    let names: Vec<String> = s.runs.iter().map(|r| r.algorithm.clone()).collect();
+    let panels: [(&DrawingArea<SVGBackend, _>, &str, Vec<f64>); 2] = [
+        (
+            &left,
+            "accumulated cost relative to iLQR",
+            s.runs.iter().map(|r| r.relative_cost).collect(),
+        ),
+        (
+            &right,
+            "average NMPC frequency [Hz]",
+            s.runs.iter().map(|r| r.mpc_hz).collect(),
+        ),
+    ];
+    for (area, title, values) in panels {
+        let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+        let top = finite.iter().copied().fold(0.0, f64::max).max(1e-9) * 1.15;
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..n as f64, 0.0..top)
+            .map_err(|x| e(x.to_string()))?;
+        let labels = names.clone();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n.max(1) * 2 + 1)
+            .x_label_formatter(&move |v| {
+                let i = (*v - 0.5).round();
+                if (v - 0.5 - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
+                    labels[i as usize].clone()
+                } else {
+                    String::new()
+                }
+            })
+            .draw()
+            .map_err(|x| e(x.to_string()))?;
+        chart
+            .draw_series(values.iter().enumerate().map(|(i, &v)| {
+                let v = if v.is_finite() { v } else { 0.0 };
+                Rectangle::new(
+                    [(i as f64 + 0.15, 0.0), (i as f64 + 0.85, v)],
+                    COLOURS[i % COLOURS.len()].filled(),
+                )
+            }))
+            .map_err(|x| e(x.to_string()))?;
+        chart
+            .draw_series(values.iter().enumerate().map(|(i, &v)| {
+                Text::new(
+                    format!("{v:.3}"),
+                    (
+                        i as f64 + 0.3,
+                        if v.is_finite() { v } else { 0.0 } + top * 0.02,
+                    ),
+                    ("sans-serif", 14),
+                )
+            }))
+            .map_err(|x| e(x.to_string()))?;
+    }
+    root.present().map_err(|x| e(x.to_string()))?;
+    Ok(())
+}
+
+/// Trunk height and the LF hip (HFE) joint against its reference over time, per algorithm.
+fn plot_trajectories(path: &Path, runs: &[AlgorithmRun]) -> Result<(), Fig7Error> {
+    let e = plot_err(path);
+    let root = SVGBackend::new(path, (1000, 700)).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(x.to_string()))?;
+    let (top, bottom) = root.split_vertically(350);
+    let t_end = runs
+        .iter()
+        .filter_map(|r| r.result.trace.last().map(|row| row[0]))
+        .fold(1e-3, f64::max);
+    let series = |col: usize| -> (f64, f64) {
+        let v = runs
+            .iter()
+            .flat_map(|r| r.result.trace.iter().map(move |row| row[col]));
+        let (lo, hi) = v.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+        if lo.is_finite() && hi > lo {
+            let pad = 0.05 * (hi - lo);
+            (lo - pad, hi + pad)
+        } else {
+            (0.0, 1.0)
+        }
+    };
+    let panels = [
+        (&top, "trunk height [m]", 1usize),
+        (&bottom, "LF HFE [rad]", 5),
+    ];
+    for (area, label, col) in panels {
+        let (lo, hi) = series(col);
+        let mut chart = ChartBuilder::on(area)
+            .margin(12)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_end, lo..hi)
+            .map_err(|x| e(x.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(label)
+            .draw()
+            .map_err(|x| e(x.to_string()))?;
+        for (i, r) in runs.iter().enumerate() {
+            let c = COLOURS[i % COLOURS.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    r.result.trace.iter().map(|row| (row[0], row[col])),
+                    c.stroke_width(1),
+                ))
+                .map_err(|x| e(x.to_string()))?
+                .label(r.variant.to_string())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c));
+        }
+        if col == 5 {
+            if let Some(r) = runs.first() {
+                chart
+                    .draw_series(LineSeries::new(
+                        r.result
+                            .trace
+                            .iter()
+                            .zip(&r.result.trace_ref)
+                            .map(|(row, rf)| (row[0], rf[1])),
+                        BLACK.mix(0.5).stroke_width(1),
+                    ))
+                    .map_err(|x| e(x.to_string()))?
+                    .label("reference")
+                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK));
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|x| e(x.to_string()))?;
+    }
+    root.present().map_err(|x| e(x.to_string()))?;
+    Ok(())
+}
+
+fn print_table(config: &Fig7Config, runs: &[AlgorithmRun], s: &Fig7Summary) {
+    println!(
+        "fig7: HyQ trot NMPC, dt = {} ms, N = {}, {} s simulated, {} threads, trunk mass x{}",
+        config.dt * 1e3,
+        config.stages,
+        config.duration,
+        config.threads,
+        config.mass_scale
+    );
+    println!(
+        "{:<14} {:>10} {:>9} {:>10} {:>9} {:>6} {:>5}  stopped",
+        "algorithm", "rel. cost", "MPC Hz", "median ms", "p99 ms", "late", "fell"
+    );
+    for (r, run) in s.runs.iter().zip(runs) {
+        println!(
+            "{:<14} {:>10.4} {:>9.1} {:>10.2} {:>9.2} {:>6} {:>5}  {}",
+            r.algorithm,
+            r.relative_cost,
+            r.mpc_hz,
+            r.cycle_ms.median,
+            r.cycle_ms.p99,
+            run.result.late_cycles,
+            r.fell,
+            run.result.stopped.as_deref().unwrap_or("-")
+        );
+    }
+}
