@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod check_derivatives;
 mod dynamics;
+mod paper;
 mod solve;
 
 /// Gauss-Newton shooting methods for robot optimal control.
@@ -23,6 +24,8 @@ pub enum Command {
     Dynamics(dynamics::DynamicsArgs),
     /// Run algorithms of the Gauss-Newton shooting family on a model (the paper's 1-D example: `scalar`).
     Solve(solve::SolveArgs),
+    /// The paper's experiments (Sec. IV): fig2, fig4, fig5, fig6, fig7 or all, into --out DIR.
+    Paper(paper::PaperArgs),
 }
 
 /// Errors of the command line: the library's typed errors, plus I/O and JSON.
@@ -33,5 +36,6 @@ pub fn run(cli: Cli) -> CliResult {
         Command::CheckDerivatives(args) => check_derivatives::run(args),
         Command::Dynamics(args) => dynamics::run(args),
         Command::Solve(args) => solve::run(args),
+        Command::Paper(args) => paper::run(args),
     }
 }

@@ -2,14 +2,14 @@
 //! (a table on the terminal, optionally JSON and an SVG plot in the style of the paper's Fig. 2).
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use gnms::handwritten::scalar;
+use gnms::paper::fig2;
 use gnms::solver::{
-    IterationRecord, LineSearch, Sensitivity, Settings, SolveResult, Solver, Status, Variant,
+    IterationRecord, LineSearch, Sensitivity, Settings, SolveResult, Status, Variant,
 };
-use plotters::prelude::*;
 use serde::Serialize;
 
 use super::CliResult;
@@ -201,41 +201,19 @@ pub fn run(args: SolveArgs) -> CliResult {
         SensitivityArg::EulerApprox => Sensitivity::ForwardEulerApprox,
     };
     let guess = scalar::initial_guess();
-    let mut results = Vec::new();
-    let mut eq16 = Vec::new();
-    for &variant in &variants {
-        let settings = Settings {
-            variant,
-            max_iterations: args.max_iterations,
-            j_rel_min: args.j_rel_min,
-            d_max: args.d_max,
-            line_search: if args.full_step {
-                LineSearch::FullStep
-            } else {
-                LineSearch::default()
-            },
-            threads: args.threads,
-            // Needed for the plot and for eq. (16) against the solution; small for the 1-D example.
-            store_iterates: true,
-            ..Settings::default()
-        };
-        let mut solver = Solver::new(scalar::problem_with(sensitivity)?, settings.clone())?;
-        let result = solver.solve(&guess)?;
-        // Eq. (16) needs U*: the same variant iterated with zero tolerances to round-off.
-        let reference = Solver::new(
-            scalar::problem_with(sensitivity)?,
-            Settings {
-                max_iterations: REFERENCE_ITERATIONS,
-                j_rel_min: 0.0,
-                d_max: 0.0,
-                store_iterates: false,
-                ..settings
-            },
-        )?
-        .solve(&guess)?;
-        eq16.push(result.contraction_rate_to(&reference.u));
-        results.push(result);
-    }
+    let base = Settings {
+        max_iterations: args.max_iterations,
+        j_rel_min: args.j_rel_min,
+        d_max: args.d_max,
+        line_search: if args.full_step {
+            LineSearch::FullStep
+        } else {
+            LineSearch::default()
+        },
+        threads: args.threads,
+        ..Settings::default()
+    };
+    let fig2::ScalarRuns { results, eq16 } = fig2::solve_scalar(&variants, &base, sensitivity)?;
 
     // The table goes to stdout unless stdout carries the JSON.
     let json_to_stdout = args.json.as_deref() == Some("-");
@@ -265,7 +243,7 @@ pub fn run(args: SolveArgs) -> CliResult {
         }
     }
     if let Some(path) = &args.plot {
-        plot(path, &variants, &results, &guess)?;
+        fig2::plot(path, &variants, &results, &guess)?;
     }
     Ok(())
 }
@@ -320,197 +298,5 @@ fn write_table(
             total
         )?;
     }
-    Ok(())
-}
-
-const COLORS: [RGBColor; 6] = [
-    RGBColor(31, 119, 180),
-    RGBColor(214, 39, 40),
-    RGBColor(44, 160, 44),
-    RGBColor(148, 103, 189),
-    RGBColor(255, 127, 14),
-    RGBColor(23, 190, 207),
-];
-
-/// Iterations of the reference run that eq. (16) measures against (reaches round-off on the 1-D example).
-const REFERENCE_ITERATIONS: usize = 200;
-
-/// A plotted line: label, colour, points.
-type Series = (String, RGBColor, Vec<(f64, f64)>);
-
-type PlotResult = Result<(), Box<dyn std::error::Error>>;
-
-/// Fig. 2 of the paper: state, control and defects after the first iteration of each variant, with the
-/// initial guess and the converged solution, plus the control update norms per iteration (log scale),
-/// whose slope is the contraction rate.
-fn plot(
-    path: &Path,
-    variants: &[Variant],
-    results: &[SolveResult<1, 1>],
-    guess: &gnms::solver::InitialGuess<1, 1>,
-) -> PlotResult {
-    let root = SVGBackend::new(path, (1200, 900)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let panels = root.split_evenly((2, 2));
-    let dt = scalar::DT;
-    let t_end = scalar::STAGES as f64 * dt;
-    let solution = &results[0];
-    let first = |r: &SolveResult<1, 1>| r.iterates.get(1).or(r.iterates.last()).cloned();
-
-    let range = |series: &[Vec<(f64, f64)>]| {
-        let (lo, hi) = series.iter().flatten().fold(
-            (f64::INFINITY, f64::NEG_INFINITY),
-            |(lo, hi), &(_, y)| {
-                if y.is_finite() {
-                    (lo.min(y), hi.max(y))
-                } else {
-                    (lo, hi)
-                }
-            },
-        );
-        let pad = 0.05 * (hi - lo).max(1e-12);
-        (lo - pad)..(hi + pad)
-    };
-    for (panel, (title, which)) in
-        panels
-            .iter()
-            .zip([("state x", 0), ("control u", 1), ("defects d_n", 2)])
-    {
-        let mut series: Vec<Series> = Vec::new();
-        for (k, (v, r)) in variants.iter().zip(results).enumerate() {
-            if let Some(it) = first(r) {
-                let pts: Vec<(f64, f64)> = match which {
-                    0 => {
-                        it.x.iter()
-                            .enumerate()
-                            .map(|(n, x)| (n as f64 * dt, x[0]))
-                            .collect()
-                    }
-                    1 => {
-                        it.u.iter()
-                            .enumerate()
-                            .map(|(n, u)| (n as f64 * dt, u[0]))
-                            .collect()
-                    }
-                    _ => it
-                        .defects
-                        .iter()
-                        .enumerate()
-                        .map(|(n, d)| ((n + 1) as f64 * dt, d[0]))
-                        .collect(),
-                };
-                series.push((format!("{v}, iteration 1"), COLORS[k % COLORS.len()], pts));
-            }
-        }
-        if which < 2 {
-            let init: Vec<(f64, f64)> = if which == 0 {
-                guess
-                    .x
-                    .iter()
-                    .enumerate()
-                    .map(|(n, x)| (n as f64 * dt, x[0]))
-                    .collect()
-            } else {
-                guess
-                    .u
-                    .iter()
-                    .enumerate()
-                    .map(|(n, u)| (n as f64 * dt, u[0]))
-                    .collect()
-            };
-            let sol: Vec<(f64, f64)> = if which == 0 {
-                solution
-                    .x
-                    .iter()
-                    .enumerate()
-                    .map(|(n, x)| (n as f64 * dt, x[0]))
-                    .collect()
-            } else {
-                solution
-                    .u
-                    .iter()
-                    .enumerate()
-                    .map(|(n, u)| (n as f64 * dt, u[0]))
-                    .collect()
-            };
-            series.push(("initial guess".into(), RGBColor(120, 120, 120), init));
-            series.push(("converged solution".into(), BLACK, sol));
-        }
-        let pts: Vec<Vec<(f64, f64)>> = series.iter().map(|s| s.2.clone()).collect();
-        let mut chart = ChartBuilder::on(panel)
-            .caption(title, ("sans-serif", 20))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..t_end, range(&pts))?;
-        chart.configure_mesh().x_desc("t [s]").draw()?;
-        for (label, color, p) in series {
-            let c = color;
-            let finite: Vec<(f64, f64)> = p.into_iter().filter(|(_, y)| y.is_finite()).collect();
-            chart
-                .draw_series(LineSeries::new(finite, c.stroke_width(2)))?
-                .label(label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                });
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()?;
-    }
-
-    // Control update norms.
-    let k_max = results
-        .iter()
-        .map(|r| r.iterations.len())
-        .max()
-        .unwrap_or(1) as f64;
-    let du: Vec<Vec<(f64, f64)>> = results
-        .iter()
-        .map(|r| {
-            r.iterations
-                .iter()
-                .filter(|i| i.du_norm > 0.0)
-                .map(|i| (i.iteration as f64, i.du_norm))
-                .collect()
-        })
-        .collect();
-    let (lo, hi) = du
-        .iter()
-        .flatten()
-        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &(_, y)| {
-            (lo.min(y), hi.max(y))
-        });
-    let (lo, hi) = if lo.is_finite() && hi > 0.0 {
-        (lo * 0.5, hi * 2.0)
-    } else {
-        (1e-12, 1.0)
-    };
-    let mut chart = ChartBuilder::on(&panels[3])
-        .caption("control update |U[k] - U[k-1]|", ("sans-serif", 20))
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..k_max, (lo..hi).log_scale())?;
-    chart.configure_mesh().x_desc("iteration k").draw()?;
-    for (k, (v, pts)) in variants.iter().zip(du).enumerate() {
-        let c = COLORS[k % COLORS.len()];
-        let rate = results[k]
-            .contraction_rate()
-            .map_or(String::new(), |r| format!(" (C = {r:.3})"));
-        chart
-            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))?
-            .label(format!("{v}{rate}"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
-    root.present()?;
     Ok(())
 }

@@ -70,13 +70,13 @@ pub const LIFT_HFE: f64 = 0.3;
 pub const LIFT_KFE: f64 = -0.6;
 
 /// Running weights (multiplied by dt).
-pub const W_JOINT: f64 = 500.0;
+pub const W_JOINT: f64 = 5000.0;
 pub const W_JOINT_VEL: f64 = 1.0;
 pub const W_POS_XY: f64 = 500.0;
 pub const W_POS_Z: f64 = 2000.0;
 pub const W_ORIENT: f64 = 2000.0;
 pub const W_BASE_VEL: f64 = 20.0;
-pub const W_TORQUE: f64 = 0.2;
+pub const W_TORQUE: f64 = 0.05;
 /// Terminal weights.
 pub const WF_POSE: f64 = 1000.0;
 pub const WF_JOINT: f64 = 100.0;

@@ -1,0 +1,180 @@
+//! `gnms paper NAME --out DIR`: the paper's experiments (Sec. IV), each writing SVG figures, the data
+//! behind them and `DIR/summary.json`, and printing a table.
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+use gnms::paper::{self, fig2, fig4, fig5, fig6};
+use gnms::solver::{Sensitivity, Variant};
+
+use super::CliResult;
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Experiment {
+    /// The 1-D system of Sec. IV-A (Fig. 2).
+    Fig2,
+    /// HyQ trot optimisation with the whole family (Fig. 4).
+    Fig4,
+    /// Local contraction rates on a trot tracking problem, four algorithms (Fig. 5).
+    Fig5,
+    /// Contraction rate vs the number of shooting intervals M (Fig. 6).
+    Fig6,
+    /// HyQ trotting under NMPC in closed loop (Fig. 7).
+    Fig7,
+    /// Every experiment, each into its own subdirectory of --out.
+    All,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum SensitivityArg {
+    Exact,
+    EulerApprox,
+}
+
+/// Run an experiment of the paper.
+#[derive(Args)]
+pub struct PaperArgs {
+    pub experiment: Experiment,
+    /// Output directory (created).
+    #[arg(long, value_name = "DIR", default_value = "paper-out")]
+    pub out: PathBuf,
+    /// Shorter horizons and fewer samples: every experiment in a few minutes on 2 cores.
+    #[arg(long)]
+    pub quick: bool,
+    /// fig4: horizon in seconds (default 2.5, --quick 0.5).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// fig4: comma-separated algorithms (default: ilqr, gnms, ilqr-gnms:25/50/100, ss, gnms:50).
+    #[arg(long, value_name = "LIST")]
+    pub algorithm: Option<String>,
+    /// fig4: RK4 sub-steps per 1 ms control interval.
+    #[arg(long, default_value_t = 1)]
+    pub substeps: usize,
+    /// fig4: sensitivities of the discrete dynamics.
+    #[arg(long, value_enum, default_value_t = SensitivityArg::Exact)]
+    pub sensitivity: SensitivityArg,
+    /// fig4: the merit line search instead of full Gauss-Newton steps (the lifted methods stall with
+    /// it on the trot, see the README).
+    #[arg(long)]
+    pub line_search: bool,
+    #[arg(long, value_name = "K", default_value_t = 100)]
+    pub max_iterations: usize,
+    /// Solver threads (fig4) or sample threads (fig5/fig6).
+    #[arg(long, value_name = "T", default_value_t = 2)]
+    pub threads: usize,
+    /// fig5/fig6: perturbed samples (default 1000 as in the paper, --quick 4).
+    #[arg(long, value_name = "S")]
+    pub samples: Option<usize>,
+    /// fig5/fig6: seed of the perturbations.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub seed: u64,
+    /// fig5/fig6: length of the tracking window in 1 ms stages (default 200, --quick 100).
+    #[arg(long, value_name = "N")]
+    pub stages: Option<usize>,
+    /// fig5/fig6: duration of the trot optimised first and then tracked (default 2.5 s, --quick 0.7 s).
+    #[arg(long, value_name = "S")]
+    pub trot_duration: Option<f64>,
+}
+
+pub fn run(args: PaperArgs) -> CliResult {
+    let out = args.out.clone();
+    match args.experiment {
+        Experiment::Fig2 => run_fig2(out),
+        Experiment::Fig4 => run_fig4(&args, out),
+        Experiment::Fig5 => run_tracking(&args, Some(out), None),
+        Experiment::Fig6 => run_tracking(&args, None, Some(out)),
+        Experiment::Fig7 => run_fig7(&args, out),
+        Experiment::All => {
+            run_fig2(out.join("fig2"))?;
+            run_fig4(&args, out.join("fig4"))?;
+            run_tracking(&args, Some(out.join("fig5")), Some(out.join("fig6")))?;
+            run_fig7(&args, out.join("fig7"))
+        }
+    }
+}
+
+fn run_fig2(out: PathBuf) -> CliResult {
+    let s = fig2::run(&out)?;
+    fig2::print_table(&mut std::io::stdout(), &s)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// Fig. 5 and/or Fig. 6 on one optimised trot.
+fn run_tracking(
+    args: &PaperArgs,
+    fig5_out: Option<PathBuf>,
+    fig6_out: Option<PathBuf>,
+) -> CliResult {
+    let (robot, model) = paper::hyq()?;
+    let mut opts = fig5::TrackingOptions::paper(PathBuf::new());
+    opts.trot.duration = args
+        .trot_duration
+        .unwrap_or(if args.quick { 0.7 } else { 2.5 });
+    opts.trot.substeps = args.substeps;
+    opts.samples = args.samples.unwrap_or(if args.quick { 4 } else { 1000 });
+    opts.stages = args.stages.unwrap_or(if args.quick { 100 } else { 200 });
+    opts.seed = args.seed;
+    opts.threads = args.threads;
+    let reference = fig5::optimise_trot(&robot, model, opts.trot)?;
+    println!(
+        "tracked trot: {} s, cost {:.6e} ({:?})",
+        opts.trot.duration, reference.trot_cost, reference.trot_status
+    );
+    if let Some(out) = fig5_out {
+        opts.out = out;
+        let s = fig5::run(&robot, model, &opts, Some(&reference))?;
+        fig5::print_table(&mut std::io::stdout(), &s)?;
+        println!("wrote {}", opts.out.display());
+    }
+    if let Some(out) = fig6_out {
+        opts.out = out;
+        let s = fig6::run(&robot, model, &opts, Some(&reference))?;
+        fig6::print_table(&mut std::io::stdout(), &s)?;
+        println!("wrote {}", opts.out.display());
+    }
+    Ok(())
+}
+
+fn run_fig4(args: &PaperArgs, out: PathBuf) -> CliResult {
+    let mut opts = fig4::Fig4Options::paper(out);
+    opts.trot.duration = args.duration.unwrap_or(if args.quick { 0.5 } else { 2.5 });
+    opts.trot.substeps = args.substeps;
+    opts.trot.sensitivity = match args.sensitivity {
+        SensitivityArg::Exact => Sensitivity::Exact,
+        SensitivityArg::EulerApprox => Sensitivity::ForwardEulerApprox,
+    };
+    opts.full_step = !args.line_search;
+    opts.max_iterations = args.max_iterations;
+    opts.threads = args.threads;
+    if let Some(list) = &args.algorithm {
+        opts.algorithms = list
+            .split(',')
+            .map(|s| s.parse::<Variant>())
+            .collect::<Result<_, _>>()?;
+    }
+    let (robot, model) = paper::hyq()?;
+    let (summary, _) = fig4::run(&robot, model, &opts)?;
+    fig4::print_table(&mut std::io::stdout(), &summary)?;
+    println!("wrote {}", opts.out.display());
+    Ok(())
+}
+
+/// fig7: --duration is the simulated time (default 18 s, --quick 2 s), --algorithm the list,
+/// --threads the controller's threads.
+fn run_fig7(args: &PaperArgs, out: PathBuf) -> CliResult {
+    let mut config = paper::fig7::Fig7Config {
+        duration: args.duration.unwrap_or(if args.quick { 2.0 } else { 18.0 }),
+        threads: args.threads,
+        ..Default::default()
+    };
+    if let Some(list) = &args.algorithm {
+        config.algorithms = list
+            .split(',')
+            .map(|s| s.parse::<Variant>())
+            .collect::<Result<_, _>>()?;
+    }
+    paper::fig7::run(&config, &out)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
