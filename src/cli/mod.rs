@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod check_derivatives;
 mod dynamics;
 mod paper;
@@ -17,6 +18,9 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 pub enum Command {
+    /// Performance measurements of issue 6 on the generated HyQ (iteration, per-stage, rollout
+    /// speed-up, Riccati and matmul GFLOP/s, generated f and Jacobians).
+    Bench(bench::BenchArgs),
     /// Checks a shipped model's generated f, A_c, B_c and discrete A_n, B_n against f64, num-dual and
     /// central differences at seeded random points.
     CheckDerivatives(check_derivatives::CheckDerivativesArgs),
@@ -33,6 +37,7 @@ pub type CliResult = Result<(), Box<dyn std::error::Error>>;
 
 pub fn run(cli: Cli) -> CliResult {
     match cli.command {
+        Command::Bench(args) => bench::run(args),
         Command::CheckDerivatives(args) => check_derivatives::run(args),
         Command::Dynamics(args) => dynamics::run(args),
         Command::Solve(args) => solve::run(args),
