@@ -47,9 +47,9 @@ pub struct PaperArgs {
     /// fig4: comma-separated algorithms (default: ilqr, gnms, ilqr-gnms:25/50/100, ss, gnms:50).
     #[arg(long, value_name = "LIST")]
     pub algorithm: Option<String>,
-    /// fig4: RK4 sub-steps per 1 ms control interval.
-    #[arg(long, default_value_t = 1)]
-    pub substeps: usize,
+    /// RK4 sub-steps per control interval (default: fig4/5/6 two per 1 ms, fig7 its own).
+    #[arg(long, value_name = "K")]
+    pub substeps: Option<usize>,
     /// fig4: sensitivities of the discrete dynamics.
     #[arg(long, value_enum, default_value_t = SensitivityArg::Exact)]
     pub sensitivity: SensitivityArg,
@@ -59,6 +59,9 @@ pub struct PaperArgs {
     pub line_search: bool,
     #[arg(long, value_name = "K", default_value_t = 100)]
     pub max_iterations: usize,
+    /// fig7: hold the stand (balance) instead of trotting, same weights.
+    #[arg(long)]
+    pub stand: bool,
     /// Solver threads (fig4) or sample threads (fig5/fig6).
     #[arg(long, value_name = "T", default_value_t = 2)]
     pub threads: usize,
@@ -111,7 +114,7 @@ fn run_tracking(
     opts.trot.duration = args
         .trot_duration
         .unwrap_or(if args.quick { 0.7 } else { 2.5 });
-    opts.trot.substeps = args.substeps;
+    opts.trot.substeps = args.substeps.unwrap_or(opts.trot.substeps);
     opts.samples = args.samples.unwrap_or(if args.quick { 4 } else { 1000 });
     opts.stages = args.stages.unwrap_or(if args.quick { 100 } else { 200 });
     opts.seed = args.seed;
@@ -139,7 +142,7 @@ fn run_tracking(
 fn run_fig4(args: &PaperArgs, out: PathBuf) -> CliResult {
     let mut opts = fig4::Fig4Options::paper(out);
     opts.trot.duration = args.duration.unwrap_or(if args.quick { 0.5 } else { 2.5 });
-    opts.trot.substeps = args.substeps;
+    opts.trot.substeps = args.substeps.unwrap_or(opts.trot.substeps);
     opts.trot.sensitivity = match args.sensitivity {
         SensitivityArg::Exact => Sensitivity::Exact,
         SensitivityArg::EulerApprox => Sensitivity::ForwardEulerApprox,
@@ -161,11 +164,19 @@ fn run_fig4(args: &PaperArgs, out: PathBuf) -> CliResult {
 }
 
 /// fig7: --duration is the simulated time (default 18 s, --quick 2 s), --algorithm the list,
-/// --threads the controller's threads.
+/// --threads the controller's threads, --sensitivity the controller's sensitivities, --stand a
+/// balance task instead of the trot.
 fn run_fig7(args: &PaperArgs, out: PathBuf) -> CliResult {
     let mut config = paper::fig7::Fig7Config {
         duration: args.duration.unwrap_or(if args.quick { 2.0 } else { 18.0 }),
         threads: args.threads,
+        substeps: args
+            .substeps
+            .unwrap_or(paper::fig7::Fig7Config::default().substeps),
+        sensitivity: match args.sensitivity {
+            SensitivityArg::Exact => Sensitivity::Exact,
+            SensitivityArg::EulerApprox => Sensitivity::ForwardEulerApprox,
+        },
         ..Default::default()
     };
     if let Some(list) = &args.algorithm {

@@ -4,7 +4,7 @@
 //! the trot, starting at the first swing, [`trot::STAND_TIME`]), cost
 //! L_n = dt/2 (|x - x*_n|²_Q + |u - u*_n|²_R) with the trot's running weights and
 //! Φ = 1/2 |x - x*_N|²_{Q dt·10}, so the optimised trot itself is its exact, dynamically consistent
-//! solution. Every algorithm starts from that solution (with the trot solve's Riccati gains as the
+//! solution. Every algorithm starts from that solution (with the stand's joint PD law as the
 //! guess's feedback) and a perturbed initial state, and iterates with full Gauss-Newton steps and zero
 //! tolerances to round-off; U* is the run's own last iterate, the distance
 //! e_k = |U^k - U*|_2 / |U^0 - U*|_2, and the rate of eq. (16) the geometric mean of the last three
@@ -76,11 +76,10 @@ impl TrackingOptions {
     }
 }
 
-/// The optimised trot and its gains: the tracked solution.
+/// The optimised trot: the tracked solution.
 pub struct Reference {
     pub x: Vec<SVector<f64, NX>>,
     pub u: Vec<SVector<f64, NU>>,
-    pub gains: Vec<SMatrix<f64, NU, NX>>,
     pub trot_cost: f64,
     pub trot_status: Status,
 }
@@ -107,7 +106,6 @@ pub fn optimise_trot<M: ContinuousModel<NX, NU> + Clone>(
         trot_status: r.status,
         x: r.x,
         u: r.u,
-        gains: r.feedback,
     })
 }
 
@@ -171,7 +169,9 @@ pub fn tracking_problem<M: ContinuousModel<NX, NU> + Clone>(
     let guess = InitialGuess {
         x: x_ref.clone(),
         u: u_ref,
-        feedback: Some(reference.gains[start..start + stages].to_vec()),
+        // The PD law of the stand as the first rollout's feedback: the Riccati gains of the trot solve
+        // are too stiff for RK4 at 1 ms once the state is off the trajectory (measured: NaN).
+        feedback: Some(vec![trot::pd_gain(); stages]),
     };
     Ok((
         Problem {

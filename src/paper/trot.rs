@@ -216,13 +216,16 @@ pub struct TrotConfig {
 }
 
 impl Default for TrotConfig {
-    /// The paper's setting: 2.5 s, dt = 1 ms (N = 2500), one RK4 step per interval (the choice is
-    /// checked against four sub-steps in `tests/paper_trot.rs` and in the README), exact sensitivities.
+    /// The paper's setting: 2.5 s, dt = 1 ms (N = 2500), two RK4 sub-steps per interval, exact
+    /// sensitivities. One RK4 step of 1 ms is stable on the optimised trot but not once the state is
+    /// perturbed: the contact damper (d = 1000 N s/m on a foot of little inertia) then puts an
+    /// eigenvalue beyond RK4's stability bound and the tracking rollouts of Fig. 5 end in NaN; with two
+    /// sub-steps they stay finite, and agree with eight sub-steps (`tests/paper_trot.rs`).
     fn default() -> Self {
         Self {
             duration: 2.5,
             dt: 1e-3,
-            substeps: 1,
+            substeps: 2,
             sensitivity: Sensitivity::Exact,
         }
     }
