@@ -149,6 +149,8 @@ fn rnea_route_traces_and_is_smaller_than_duals_through_aba() {
         robot
             .eval_jacobians_with(&mut jw, &inp[..nx], &inp[nx..], &mut f, &mut a, &mut b)
             .unwrap();
+        // The generator takes f itself from a plain `eval` pass (so f_jac's f is bit for bit f).
+        robot.eval(&inp[..nx], &inp[nx..], &mut f);
         f.into_iter().chain(a).chain(b).collect()
     })
     .unwrap();
