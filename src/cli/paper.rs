@@ -170,6 +170,7 @@ fn run_fig7(args: &PaperArgs, out: PathBuf) -> CliResult {
     let mut config = paper::fig7::Fig7Config {
         duration: args.duration.unwrap_or(if args.quick { 2.0 } else { 18.0 }),
         threads: args.threads,
+        trot: !args.stand,
         substeps: args
             .substeps
             .unwrap_or(paper::fig7::Fig7Config::default().substeps),

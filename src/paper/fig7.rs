@@ -65,6 +65,9 @@ pub struct Fig7Config {
     pub stages: usize,
     /// RK4 sub-steps per MPC stage in the controller's model.
     pub substeps: usize,
+    /// The controller's sensitivities: exact (the sensitivity ODE through every RK4 sub-step, 16
+    /// Jacobian evaluations per stage) or A = I + dt A_c (one per stage, the authors' toolbox default).
+    pub sensitivity: Sensitivity,
     /// RK4 steps of the plant per 1 ms control tick.
     pub plant_substeps: usize,
     pub threads: usize,
@@ -78,6 +81,8 @@ pub struct Fig7Config {
     pub fall_tilt: f64,
     /// Show a progress bar.
     pub progress: bool,
+    /// Trot (the experiment) or stand still (a balance check of the loop with the same weights).
+    pub trot: bool,
 }
 
 impl Default for Fig7Config {
@@ -87,6 +92,7 @@ impl Default for Fig7Config {
             dt: 0.004,
             stages: 125,
             substeps: 4,
+            sensitivity: Sensitivity::Exact,
             plant_substeps: 4,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             mass_scale: 1.0,
@@ -101,6 +107,7 @@ impl Default for Fig7Config {
             fall_height: 0.35,
             fall_tilt: 0.8,
             progress: true,
+            trot: true,
         }
     }
 }
@@ -135,6 +142,8 @@ pub struct RecedingTrot {
     dt: f64,
     stages: usize,
     start: u64,
+    /// false: the same cost with the stand as the joint reference throughout (a balance task).
+    trot: bool,
     q_run: State,
     r_run: f64,
     q_final: State,
@@ -173,6 +182,7 @@ impl RecedingTrot {
             dt,
             stages,
             start: 0,
+            trot: true,
             q_run: q * dt,
             r_run: W_TORQUE * dt,
             q_final: qf,
@@ -182,15 +192,20 @@ impl RecedingTrot {
         c
     }
 
+    /// The same cost with the stand's joint posture as the reference at all times: standing balance.
+    pub fn standing(stand: Stand, dt: f64, stages: usize) -> Self {
+        let mut c = Self::new(stand, dt, stages);
+        c.trot = false;
+        c.refresh();
+        c
+    }
+
     /// The reference state at absolute stage j: the stand with the trot's joint reference, zero
     /// velocities. The gait never ends (its end time is pushed to infinity).
     pub fn reference(&self, j: u64) -> State {
         let mut xr = self.stand.x;
-        let q = joint_reference(
-            &self.stand.x.as_slice()[Q..Q + 12],
-            j as f64 * self.dt,
-            f64::INFINITY,
-        );
+        let end = if self.trot { f64::INFINITY } else { 0.0 };
+        let q = joint_reference(&self.stand.x.as_slice()[Q..Q + 12], j as f64 * self.dt, end);
         xr.fixed_rows_mut::<12>(Q).copy_from_slice(&q);
         for i in OMEGA..NX {
             xr[i] = 0.0;
@@ -275,6 +290,14 @@ pub struct AlgorithmRun {
     pub result: SimResult,
 }
 
+fn task_cost(config: &Fig7Config, stand: &Stand) -> RecedingTrot {
+    if config.trot {
+        RecedingTrot::new(stand.clone(), config.dt, config.stages)
+    } else {
+        RecedingTrot::standing(stand.clone(), config.dt, config.stages)
+    }
+}
+
 /// The controller's discrete model.
 fn mpc_dynamics(config: &Fig7Config) -> Result<MpcDynamics, Fig7Error> {
     Ok(Integrated::new(
@@ -283,7 +306,7 @@ fn mpc_dynamics(config: &Fig7Config) -> Result<MpcDynamics, Fig7Error> {
             scheme: Scheme::Rk4,
             substeps: config.substeps,
             dt: config.dt,
-            sensitivity: Sensitivity::Exact,
+            sensitivity: config.sensitivity,
         },
     )?)
 }
@@ -299,7 +322,7 @@ pub fn initial_solution(
     let guess = trot::pd_rollout(&dynamics, stand, config.stages)?;
     let problem = Problem {
         dynamics,
-        cost: RecedingTrot::new(stand.clone(), config.dt, config.stages),
+        cost: task_cost(config, stand),
         x0: stand.x,
         stages: config.stages,
     };
@@ -333,7 +356,7 @@ pub fn run_one(
     bar: Option<&indicatif::ProgressBar>,
 ) -> Result<SimResult, Fig7Error> {
     let dynamics = mpc_dynamics(config)?;
-    let cost = RecedingTrot::new(stand.clone(), config.dt, config.stages);
+    let cost = task_cost(config, stand);
     let task = cost.clone();
     let problem = Problem {
         dynamics,
@@ -490,7 +513,9 @@ fn write_outputs(
     )?;
     let mut csv = String::from(
         "algorithm,accumulated_cost,relative_cost,simulated_s,cycles,mpc_hz,effective_hz,\
-         cycle_ms_median,cycle_ms_p99,feedback_ms_median,late_cycles,threads,fell,stopped\n",
+         cycle_ms_median,cycle_ms_p99,feedback_ms_median,late_cycles,threads,fell,stopped,\
+         prep_rollout_ms,prep_sens_ms,prep_quad_ms,prep_backward_ms,\
+         fb_rollout_ms,fb_sens_ms,fb_quad_ms,fb_backward_ms,fb_forward_ms\n",
     );
     for (r, s) in runs.iter().zip(&summary.runs) {
         let mut fb = r.result.feedback_ms.clone();
@@ -516,6 +541,11 @@ fn write_outputs(
                 .unwrap_or_default()
                 .replace(',', ";"),
         );
+        csv.pop();
+        for v in r.result.mean_split_ms {
+            csv += &format!(",{v:.3}");
+        }
+        csv.push('\n');
     }
     write(&out.join("fig7_runs.csv"), &csv)?;
     let mut traj = String::from("algorithm,t,trunk_z,roll,pitch");
@@ -709,7 +739,8 @@ fn plot_trajectories(path: &Path, runs: &[AlgorithmRun]) -> Result<(), Fig7Error
 
 fn print_table(config: &Fig7Config, runs: &[AlgorithmRun], s: &Fig7Summary) {
     println!(
-        "fig7: HyQ trot NMPC, dt = {} ms, N = {}, {} s simulated, {} threads, trunk mass x{}",
+        "fig7: HyQ {} NMPC, dt = {} ms, N = {}, {} s simulated, {} threads, trunk mass x{}",
+        if config.trot { "trot" } else { "stand" },
         config.dt * 1e3,
         config.stages,
         config.duration,

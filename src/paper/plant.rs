@@ -117,6 +117,10 @@ pub struct SimResult {
     pub cycle_ms: Vec<f64>,
     /// Feedback-phase latency of each cycle, ms.
     pub feedback_ms: Vec<f64>,
+    /// Mean over the cycles of each phase's parts, ms: preparation (rollout, sensitivities,
+    /// quadratisation, backward) then feedback (rollout, sensitivities, quadratisation, backward,
+    /// forward).
+    pub mean_split_ms: [f64; 9],
     /// Cycles whose computation overran the next measurement time.
     pub late_cycles: usize,
     pub fell: bool,
@@ -219,6 +223,21 @@ where
             break 'outer;
         }
         prep_ms = nmpc.times().preparation_ms + nmpc.times().shift_ms;
+        let (p, f) = (&nmpc.times().preparation, &nmpc.times().feedback);
+        let parts = [
+            p.rollout_ms,
+            p.sensitivities_ms,
+            p.quadratisation_ms,
+            p.backward_ms,
+            f.rollout_ms,
+            f.sensitivities_ms,
+            f.quadratisation_ms,
+            f.backward_ms,
+            f.forward_ms,
+        ];
+        for (m, v) in res.mean_split_ms.iter_mut().zip(parts) {
+            *m += v;
+        }
         let cycle_ms = fb_ms + prep_ms;
         res.cycle_ms.push(cycle_ms);
         res.cycles += 1;
@@ -249,6 +268,8 @@ where
         );
     }
     res.simulated_s = now_tick as f64 * tick;
+    let cycles = res.cycle_ms.len().max(1) as f64;
+    res.mean_split_ms.iter_mut().for_each(|m| *m /= cycles);
     progress(now_tick);
     Ok(res)
 }
@@ -303,20 +324,28 @@ fn advance<P: ContinuousModel<NX, NU>, T: TaskCost>(
         }
         *now += 1;
         if !x.iter().all(|v| v.is_finite()) {
-            res.stopped = Some(format!(
-                "plant state not finite at t = {:.3} s",
-                *now as f64 * tick
-            ));
+            note(
+                res,
+                format!("plant state not finite at t = {:.3} s", *now as f64 * tick),
+            );
             res.fell = true;
             return false;
         }
         if x[5] < cfg.fall_height || x[0].abs() > cfg.fall_tilt || x[1].abs() > cfg.fall_tilt {
             res.fell = true;
-            res.stopped = Some(format!("fell at t = {:.3} s", *now as f64 * tick));
+            note(res, format!("fell at t = {:.3} s", *now as f64 * tick));
             return false;
         }
     }
     true
+}
+
+/// Adds `what` to the reasons the run stopped (a controller failure first, then the fall it caused).
+fn note(res: &mut SimResult, what: String) {
+    res.stopped = Some(match res.stopped.take() {
+        Some(first) => format!("{first}; then {what}"),
+        None => what,
+    });
 }
 
 /// The low-level law at tick `now`: the policy's stage containing it, x_ref interpolated in the stage.
