@@ -197,27 +197,59 @@ fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
             x + k * h
         }
         Scheme::Rk4 => {
+            // The matrix recursions run in place on a few stack matrices instead of a fresh
+            // temporary per operator (at 36x48 those copies cost as much as a third of the
+            // products). Every entry sees the same operations in the same order as
+            // Phi + (k1 + (k2 + k3) 2 + k4) h/6 with the stage points Phi + c h k_i, so the
+            // results are bit for bit those of the operator form.
             let k1 = m.f_jac(x, u, &mut a, &mut b);
             let (k1x, k1u) = first_stage(&a, &b, phi_x, phi_u);
+            // y = Phi + c k (stage point of the sensitivities), written into `yx`, `yu`.
+            let (mut yx, mut yu) = (k1x, k1u);
+            let stage_point = |yx: &mut SMatrix<f64, NX, NX>,
+                               yu: &mut SMatrix<f64, NX, NU>,
+                               c: f64,
+                               px: &SMatrix<f64, NX, NX>,
+                               pu: &SMatrix<f64, NX, NU>| {
+                *yx *= c;
+                *yx += px;
+                *yu *= c;
+                *yu += pu;
+            };
+            stage_point(&mut yx, &mut yu, 0.5 * h, phi_x, phi_u);
 
             let y2 = x + k1 * (0.5 * h);
             let k2 = m.f_jac(&y2, u, &mut a, &mut b);
-            let k2x = prod_x(&a, &(*phi_x + k1x * (0.5 * h)));
-            let k2u = prod_u(&a, &(*phi_u + k1u * (0.5 * h)), &b);
+            // acc = k2, then k2 + k3, then (k2 + k3) 2 + k1 + k4.
+            let mut acc_x = prod_x(&a, &yx);
+            let mut acc_u = prod_u(&a, &yu, &b);
+            yx.copy_from(&acc_x);
+            yu.copy_from(&acc_u);
+            stage_point(&mut yx, &mut yu, 0.5 * h, phi_x, phi_u);
 
             let y3 = x + k2 * (0.5 * h);
             let k3 = m.f_jac(&y3, u, &mut a, &mut b);
-            let k3x = prod_x(&a, &(*phi_x + k2x * (0.5 * h)));
-            let k3u = prod_u(&a, &(*phi_u + k2u * (0.5 * h)), &b);
+            let (mut k3x, mut k3u) = (prod_x(&a, &yx), prod_u(&a, &yu, &b));
+            acc_x += &k3x;
+            acc_u += &k3u;
+            stage_point(&mut k3x, &mut k3u, h, phi_x, phi_u);
 
             let y4 = x + k3 * h;
             let k4 = m.f_jac(&y4, u, &mut a, &mut b);
-            let k4x = prod_x(&a, &(*phi_x + k3x * h));
-            let k4u = prod_u(&a, &(*phi_u + k3u * h), &b);
+            let k4x = prod_x(&a, &k3x);
+            let k4u = prod_u(&a, &k3u, &b);
 
             let w = h / 6.0;
-            *phi_x += (k1x + (k2x + k3x) * 2.0 + k4x) * w;
-            *phi_u += (k1u + (k2u + k3u) * 2.0 + k4u) * w;
+            acc_x *= 2.0;
+            acc_x += &k1x;
+            acc_x += &k4x;
+            acc_x *= w;
+            *phi_x += &acc_x;
+            acc_u *= 2.0;
+            acc_u += &k1u;
+            acc_u += &k4u;
+            acc_u *= w;
+            *phi_u += &acc_u;
             x + (k1 + (k2 + k3) * 2.0 + k4) * w
         }
     }
@@ -428,6 +460,62 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The in-place RK4 sensitivity recursion gives bit for bit the operator form
+    /// Phi + (k1 + (k2 + k3) 2 + k4) h/6 with stage points Phi + c h k (same products).
+    #[test]
+    fn in_place_rk4_sensitivities_equal_the_operator_form_bit_for_bit() {
+        let w = SMatrix::<f64, 10, 10>::from_fn(|i, j| ((i * 7 + j * 3) % 11) as f64 / 5.0 - 1.0);
+        let b = SMatrix::<f64, 10, 3>::from_fn(|i, j| ((i + 2 * j) % 5) as f64 / 4.0 - 0.5);
+        let m = Tanh10 { w, b };
+        let x0 = SVector::<f64, 10>::from_fn(|i, _| (i as f64 * 0.37).sin());
+        let u = SVector::<f64, 3>::new(0.3, -0.7, 1.1);
+        let (dt, substeps) = (0.05, 3);
+        let d = Integrated::new(
+            Tanh10 { w, b },
+            IntegratorSettings {
+                scheme: Scheme::Rk4,
+                substeps,
+                dt,
+                sensitivity: Sensitivity::Exact,
+            },
+        )
+        .unwrap();
+        let (mut a, mut bm) = (SMatrix::zeros(), SMatrix::zeros());
+        let xn = d.step_with_sensitivities(0, &x0, &u, &mut a, &mut bm);
+
+        let h = dt / substeps as f64;
+        let (mut px, mut pu) = (
+            SMatrix::<f64, 10, 10>::identity(),
+            SMatrix::<f64, 10, 3>::zeros(),
+        );
+        let mut x = x0;
+        let (mut ac, mut bc) = (SMatrix::zeros(), SMatrix::zeros());
+        for i in 0..substeps {
+            let k1 = m.f_jac(&x, &u, &mut ac, &mut bc);
+            let (k1x, k1u) = if i == 0 {
+                (ac, bc)
+            } else {
+                (prod_x(&ac, &px), prod_u(&ac, &pu, &bc))
+            };
+            let k2 = m.f_jac(&(x + k1 * (0.5 * h)), &u, &mut ac, &mut bc);
+            let k2x = prod_x(&ac, &(px + k1x * (0.5 * h)));
+            let k2u = prod_u(&ac, &(pu + k1u * (0.5 * h)), &bc);
+            let k3 = m.f_jac(&(x + k2 * (0.5 * h)), &u, &mut ac, &mut bc);
+            let k3x = prod_x(&ac, &(px + k2x * (0.5 * h)));
+            let k3u = prod_u(&ac, &(pu + k2u * (0.5 * h)), &bc);
+            let k4 = m.f_jac(&(x + k3 * h), &u, &mut ac, &mut bc);
+            let k4x = prod_x(&ac, &(px + k3x * h));
+            let k4u = prod_u(&ac, &(pu + k3u * h), &bc);
+            let wt = h / 6.0;
+            px += (k1x + (k2x + k3x) * 2.0 + k4x) * wt;
+            pu += (k1u + (k2u + k3u) * 2.0 + k4u) * wt;
+            x += (k1 + (k2 + k3) * 2.0 + k4) * wt;
+        }
+        assert_eq!(xn, x);
+        assert_eq!(a, px);
+        assert_eq!(bm, pu);
     }
 
     #[test]
