@@ -3,7 +3,7 @@
 //! summary.json of issue 5.
 
 use gnms::paper::fig7::{self, Fig7Config, RecedingTrot};
-use gnms::paper::plant::{PlantModel, TaskCost};
+use gnms::paper::plant::{Clock, PlantModel, TaskCost};
 use gnms::paper::trot;
 use gnms::solver::{ContinuousModel, Cost, RecedingCost, Variant};
 use nalgebra::SVector;
@@ -73,6 +73,11 @@ fn small(algorithms: Vec<Variant>) -> Fig7Config {
         algorithms,
         warmup_iterations: 10,
         progress: false,
+        // Charged computation times independent of the machine's load: a reproducible run.
+        clock: Clock::Fixed {
+            feedback_ms: 1.0,
+            preparation_ms: 6.0,
+        },
         ..Fig7Config::default()
     }
 }
@@ -93,6 +98,10 @@ fn a_short_closed_loop_run_tracks_the_trot_without_falling() {
         // One trace row per 4 ms grid time.
         assert_eq!(r.trace.len(), 75);
         assert!(r.accumulated_cost.is_finite() && r.accumulated_cost > 0.0);
+        // The fixed clock makes the run independent of the machine's load: a second run is identical.
+        let again = fig7::run_one(&config, v, &stand, &start, &plant, None).unwrap();
+        assert_eq!(again.accumulated_cost, r.accumulated_cost, "{v}");
+        assert_eq!(again.trace, r.trace, "{v}");
         // The trunk stays near its standing height.
         for row in &r.trace {
             assert!((row[1] - stand.x[5]).abs() < 0.1, "{v}: z = {}", row[1]);

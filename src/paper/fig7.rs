@@ -16,7 +16,7 @@
 //! mpc_hz = 1000 / mean(cycle_ms), cycle_ms the measured computation of one cycle (shift + prepare +
 //! feedback): the rate the controller sustains on this machine, as the paper's "average MPC frequency".
 
-use super::plant::{simulate, PlantModel, SimConfig, SimResult, TaskCost};
+use super::plant::{simulate, Clock, PlantModel, SimConfig, SimResult, TaskCost};
 use super::trot::{
     self, joint_reference, Control, Stand, State, NU, NX, OMEGA, Q, QD, WF_JOINT, WF_POSE, WF_VEL,
     W_BASE_VEL, W_JOINT, W_JOINT_VEL, W_ORIENT, W_POS_XY, W_POS_Z, W_TORQUE,
@@ -81,6 +81,8 @@ pub struct Fig7Config {
     pub fall_tilt: f64,
     /// Show a progress bar.
     pub progress: bool,
+    /// How the controller's computation time is charged (default: measured).
+    pub clock: Clock,
     /// Trot (the experiment) or stand still (a balance check of the loop with the same weights).
     pub trot: bool,
 }
@@ -108,6 +110,7 @@ impl Default for Fig7Config {
             fall_tilt: 0.8,
             progress: true,
             trot: true,
+            clock: Clock::Measured,
         }
     }
 }
@@ -380,6 +383,7 @@ pub fn run_one(
         substeps: config.plant_substeps,
         fall_height: config.fall_height,
         fall_tilt: config.fall_tilt,
+        clock: config.clock,
     };
     let res = simulate(&mut nmpc, plant, &task, stand.x, &sim, |ticks| {
         if let Some(b) = bar {

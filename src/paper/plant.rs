@@ -87,6 +87,19 @@ impl ContinuousModel<NX, NU> for PlantModel {
     }
 }
 
+/// How the simulated clock charges the controller's computation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Clock {
+    /// The measured wall-clock times of each phase (the experiment).
+    Measured,
+    /// Fixed times per cycle, ms: a run independent of the machine's load, reproducible bit for bit
+    /// (tests). The measured times are still recorded.
+    Fixed {
+        feedback_ms: f64,
+        preparation_ms: f64,
+    },
+}
+
 /// Settings of a closed-loop run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimConfig {
@@ -102,6 +115,7 @@ pub struct SimConfig {
     pub fall_height: f64,
     /// ... or rolled or pitched beyond this (rad).
     pub fall_tilt: f64,
+    pub clock: Clock,
 }
 
 /// What one closed-loop run measured.
@@ -169,7 +183,10 @@ where
     let mut pending_from: Option<u64> = None;
     // The first cycle's preparation is part of the start-up (t < 0).
     nmpc.prepare()?;
-    let mut prep_ms = nmpc.times().preparation_ms + nmpc.times().shift_ms;
+    let mut prep_ms = match cfg.clock {
+        Clock::Measured => nmpc.times().preparation_ms + nmpc.times().shift_ms,
+        Clock::Fixed { preparation_ms, .. } => preparation_ms,
+    };
     let mut busy_until_s = 0.0_f64;
     let mut first = true;
     let mut meas_tick: u64 = 0;
@@ -203,7 +220,11 @@ where
                 break 'outer;
             }
         };
-        let fb_ms = t.elapsed().as_secs_f64() * 1e3;
+        let measured_fb_ms = t.elapsed().as_secs_f64() * 1e3;
+        let fb_ms = match cfg.clock {
+            Clock::Measured => measured_fb_ms,
+            Clock::Fixed { feedback_ms, .. } => feedback_ms,
+        };
         if first {
             active.assign(&policy);
             first = false;
@@ -212,7 +233,7 @@ where
             let act_s = start_s + fb_ms * 1e-3;
             pending_from = Some((act_s / tick).ceil() as u64);
         }
-        res.feedback_ms.push(fb_ms);
+        res.feedback_ms.push(measured_fb_ms);
         // Next measurement: whole stages covering the expected computation.
         let expected_s = (fb_ms + prep_ms) * 1e-3;
         // A computation longer than the whole horizon cannot shift past it: the cycle is then late.
@@ -222,7 +243,11 @@ where
             res.cycles += 1;
             break 'outer;
         }
-        prep_ms = nmpc.times().preparation_ms + nmpc.times().shift_ms;
+        let measured_prep_ms = nmpc.times().preparation_ms + nmpc.times().shift_ms;
+        prep_ms = match cfg.clock {
+            Clock::Measured => measured_prep_ms,
+            Clock::Fixed { preparation_ms, .. } => preparation_ms,
+        };
         let (p, f) = (&nmpc.times().preparation, &nmpc.times().feedback);
         let parts = [
             p.rollout_ms,
@@ -239,7 +264,7 @@ where
             *m += v;
         }
         let cycle_ms = fb_ms + prep_ms;
-        res.cycle_ms.push(cycle_ms);
+        res.cycle_ms.push(measured_fb_ms + measured_prep_ms);
         res.cycles += 1;
         busy_until_s = start_s + cycle_ms * 1e-3;
         meas_tick += s as u64 * ticks_per_stage;
