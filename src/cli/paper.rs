@@ -41,7 +41,7 @@ pub struct PaperArgs {
     /// Shorter horizons and fewer samples: every experiment in a few minutes on 2 cores.
     #[arg(long)]
     pub quick: bool,
-    /// fig4: horizon in seconds (default 2.5, --quick 0.5).
+    /// fig4 (and fig7): horizon in seconds (fig4 default 2.5, --quick 0.85: one swing of each pair).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
     /// fig4: comma-separated algorithms (default: ilqr, gnms, ilqr-gnms:25/50/100, ss, gnms:50).
@@ -141,7 +141,7 @@ fn run_tracking(
 
 fn run_fig4(args: &PaperArgs, out: PathBuf) -> CliResult {
     let mut opts = fig4::Fig4Options::paper(out);
-    opts.trot.duration = args.duration.unwrap_or(if args.quick { 0.5 } else { 2.5 });
+    opts.trot.duration = args.duration.unwrap_or(if args.quick { 0.85 } else { 2.5 });
     opts.trot.substeps = args.substeps.unwrap_or(opts.trot.substeps);
     opts.trot.sensitivity = match args.sensitivity {
         SensitivityArg::Exact => Sensitivity::Exact,
