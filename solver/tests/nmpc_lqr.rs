@@ -115,15 +115,15 @@ fn nmpc_feedback_equals_the_lqr_policy() {
                 let what = format!("{variant} threads={threads} cycle {cycle}");
                 // The optimal trajectory from xm under u = -K x.
                 let mut x = xm;
-                for n in 0..N {
-                    let scale = k[n].norm().max(1.0);
+                for (n, kn) in k.iter().enumerate() {
+                    let scale = kn.norm().max(1.0);
                     assert!(
-                        (p.gain[n] + k[n]).norm() < 1e-9 * scale,
+                        (p.gain[n] + kn).norm() < 1e-9 * scale,
                         "{what}: gain {n}: {} vs {}",
                         p.gain[n],
-                        -k[n]
+                        -kn
                     );
-                    let u = -k[n] * x;
+                    let u = -kn * x;
                     assert!(
                         (p.x_ref[n] - x).norm() < 1e-9 * (1.0 + x.norm()),
                         "{what}: x_ref {n}"
