@@ -101,6 +101,15 @@ pub struct NmpcSettings {
     pub iterations_per_cycle: usize,
     /// Worker threads for the rollouts, sensitivities and cost models (>= 1).
     pub threads: usize,
+    /// Fraction alpha in (0, 1] of the Gauss-Newton step taken per iteration (1: Alg. 2's full step).
+    /// A damped step is the cheap globalisation for problems whose full steps overshoot; the
+    /// closed-loop rollouts then use u = u_ref + alpha l + L (x - x_ref), as Algorithm 1's trial steps.
+    #[serde(default = "full_step")]
+    pub step: f64,
+}
+
+fn full_step() -> f64 {
+    1.0
 }
 
 impl Default for NmpcSettings {
@@ -109,6 +118,7 @@ impl Default for NmpcSettings {
             variant: Variant::gnms(),
             iterations_per_cycle: 1,
             threads: 1,
+            step: 1.0,
         }
     }
 }
@@ -235,6 +245,9 @@ pub struct Nmpc<D, C, const NX: usize, const NU: usize> {
     /// Whether the next rollouts use the feedback law: the variant's choice, except after a warm start
     /// without a feedback law (then open loop, as `Solver::initialize`).
     closed_next: bool,
+    /// The step of the policy the next rollouts follow: 1 after a warm start (its feedforward is 0),
+    /// `settings.step` after a feedback.
+    alpha: f64,
     phase: Phase,
     start_stage: u64,
     iterations: usize,
@@ -279,6 +292,14 @@ where
             }
             .into());
         }
+        if !(settings.step > 0.0 && settings.step <= 1.0) {
+            return Err(SolverError::InvalidSetting {
+                name: "step",
+                value: settings.step.to_string(),
+                why: "must lie in (0, 1]",
+            }
+            .into());
+        }
         let partition = Partition::new(n, settings.variant.interval_count(n)?)?;
         let pool = build_pool(settings.threads)?;
         Ok(Self {
@@ -293,6 +314,7 @@ where
             lq: LqProblem::zeros(n),
             sol: LqSolution::zeros(n),
             closed_next: false,
+            alpha: 1.0,
             phase: Phase::Empty,
             start_stage: 0,
             iterations: 0,
@@ -426,6 +448,7 @@ where
             None => self.sol.gain.iter_mut().for_each(|l| l.fill(0.0)),
         }
         self.closed_next = guess.feedback.is_some();
+        self.alpha = 1.0;
         self.start_stage = 0;
         self.iterations = 0;
         self.times = CycleTimes::default();
@@ -524,7 +547,7 @@ where
             x_ref: &self.ref_x,
             u_ref: &self.ref_u,
             ff: &self.sol.ff,
-            alpha: 1.0,
+            alpha: self.alpha,
             gain: &self.sol.gain,
         };
         if let Some(stage) = rollout(
@@ -587,7 +610,7 @@ where
             x_ref: &self.ref_x,
             u_ref: &self.ref_u,
             ff: &self.sol.ff,
-            alpha: 1.0,
+            alpha: self.alpha,
             gain: &self.sol.gain,
         };
         if let Some(stage) = rollout(
@@ -633,13 +656,14 @@ where
         std::mem::swap(&mut self.x, &mut self.ref_x);
         std::mem::swap(&mut self.u, &mut self.ref_u);
         for i in 0..=n {
-            self.x[i] = self.ref_x[i] + self.sol.dx[i] * 1.0;
+            self.x[i] = self.ref_x[i] + self.sol.dx[i] * self.alpha;
         }
         for i in 0..n {
-            self.u[i] = self.ref_u[i] + self.sol.du[i] * 1.0;
+            self.u[i] = self.ref_u[i] + self.sol.du[i] * self.alpha;
         }
         times.forward_ms += ms(t);
         self.closed_next = self.settings.variant.closed_loop;
+        self.alpha = self.settings.step;
         self.iterations = k;
         Ok(())
     }

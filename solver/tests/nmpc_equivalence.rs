@@ -100,6 +100,7 @@ fn nmpc(
         NmpcSettings {
             variant,
             iterations_per_cycle: per_cycle,
+            step: 1.0,
             threads,
         },
     )

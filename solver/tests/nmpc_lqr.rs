@@ -93,6 +93,7 @@ fn nmpc_feedback_equals_the_lqr_policy() {
                 NmpcSettings {
                     variant,
                     iterations_per_cycle: 1,
+                    step: 1.0,
                     threads,
                 },
             )

@@ -59,6 +59,9 @@ pub struct PaperArgs {
     pub line_search: bool,
     #[arg(long, value_name = "K", default_value_t = 100)]
     pub max_iterations: usize,
+    /// fig7: fraction of the Gauss-Newton step per NMPC iteration (1: the paper's full step).
+    #[arg(long, default_value_t = 1.0)]
+    pub step: f64,
     /// fig7: hold the stand (balance) instead of trotting, same weights.
     #[arg(long)]
     pub stand: bool,
@@ -171,6 +174,7 @@ fn run_fig7(args: &PaperArgs, out: PathBuf) -> CliResult {
         duration: args.duration.unwrap_or(if args.quick { 2.0 } else { 18.0 }),
         threads: args.threads,
         trot: !args.stand,
+        step: args.step,
         substeps: args
             .substeps
             .unwrap_or(paper::fig7::Fig7Config::default().substeps),

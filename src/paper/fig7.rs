@@ -75,6 +75,8 @@ pub struct Fig7Config {
     pub mass_scale: f64,
     pub algorithms: Vec<Variant>,
     pub iterations_per_cycle: usize,
+    /// Step fraction per NMPC iteration (1: the paper's full step).
+    pub step: f64,
     /// Iteration limit of the offline solve of the first horizon ([`initial_solution`]).
     pub warmup_iterations: usize,
     pub fall_height: f64,
@@ -105,6 +107,7 @@ impl Default for Fig7Config {
                 Variant::ilqr_gnms(25),
             ],
             iterations_per_cycle: 1,
+            step: 1.0,
             warmup_iterations: 30,
             fall_height: 0.35,
             fall_tilt: 0.8,
@@ -372,6 +375,7 @@ pub fn run_one(
         NmpcSettings {
             variant,
             iterations_per_cycle: config.iterations_per_cycle,
+            step: config.step,
             threads: config.threads,
         },
     )?;
