@@ -535,13 +535,14 @@ where
         Ok(self.policy())
     }
 
-    /// Rollouts of intervals 1..M, their LQ data and the Riccati stages N-1..l (with M = 1 nothing).
-    fn prepare_split(&mut self, times: &mut PhaseTimes) -> Result<(), NmpcError> {
-        let k = self.iterations + 1;
-        let n = self.problem.stages;
-        let m = self.partition.intervals();
-        let l = self.partition.start(1);
-        let pool = self.pool.as_ref();
+    /// Rolls out the shooting intervals `intervals` (closed loop on the last policy when the variant
+    /// says so), overwriting states, controls and defects there; a non-finite state names the stage.
+    fn rollout_intervals(
+        &mut self,
+        intervals: std::ops::Range<usize>,
+        iteration: usize,
+        times: &mut PhaseTimes,
+    ) -> Result<(), NmpcError> {
         let t = Instant::now();
         let policy = Policy {
             x_ref: &self.ref_x,
@@ -551,22 +552,29 @@ where
             gain: &self.sol.gain,
         };
         if let Some(stage) = rollout(
-            pool,
+            self.pool.as_ref(),
             &self.partition,
             &self.problem.dynamics,
             self.closed_next.then_some(&policy),
             &mut self.x,
             &mut self.u,
             &mut self.lq.d,
-            1..m,
+            intervals,
         ) {
-            return Err(SolverError::NonFiniteRollout {
-                iteration: k,
-                stage,
-            }
-            .into());
+            return Err(SolverError::NonFiniteRollout { iteration, stage }.into());
         }
         times.rollout_ms += ms(t);
+        Ok(())
+    }
+
+    /// Rollouts of intervals 1..M, their LQ data and the Riccati stages N-1..l (with M = 1 nothing).
+    fn prepare_split(&mut self, times: &mut PhaseTimes) -> Result<(), NmpcError> {
+        let k = self.iterations + 1;
+        let n = self.problem.stages;
+        let m = self.partition.intervals();
+        let l = self.partition.start(1);
+        self.rollout_intervals(1..m, k, times)?;
+        let pool = self.pool.as_ref();
         if m > 1 {
             approximate(
                 pool,
@@ -603,33 +611,9 @@ where
         let n = self.problem.stages;
         let m = self.partition.intervals();
         let l = self.partition.start(1);
-        let pool = self.pool.as_ref();
-        let t = Instant::now();
         self.x[0] = *x_meas;
-        let policy = Policy {
-            x_ref: &self.ref_x,
-            u_ref: &self.ref_u,
-            ff: &self.sol.ff,
-            alpha: self.alpha,
-            gain: &self.sol.gain,
-        };
-        if let Some(stage) = rollout(
-            pool,
-            &self.partition,
-            &self.problem.dynamics,
-            self.closed_next.then_some(&policy),
-            &mut self.x,
-            &mut self.u,
-            &mut self.lq.d,
-            0..1,
-        ) {
-            return Err(SolverError::NonFiniteRollout {
-                iteration: k,
-                stage,
-            }
-            .into());
-        }
-        times.rollout_ms += ms(t);
+        self.rollout_intervals(0..1, k, times)?;
+        let pool = self.pool.as_ref();
         approximate(
             pool,
             &self.problem,
