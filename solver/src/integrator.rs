@@ -12,6 +12,10 @@
 //! - [`Sensitivity::ForwardEulerApprox`]: A_n = I + dt A_c(x_n, u_n), B_n = dt B_c(x_n, u_n), with the full
 //!   `dt` regardless of the sub-steps. This is the default of the authors' Control Toolbox and is needed to
 //!   reproduce the paper's numbers; it is *not* the Jacobian of F, so Gauss-Newton converges more slowly.
+//! - [`Sensitivity::BackwardEulerApprox`]: A_n = (I - dt A_c)^-1, B_n = A_n dt B_c at (x_n, u_n), again
+//!   with the full `dt`. The toolbox's documented default discretisation (ct-notes: `BACKWARD_EULER`,
+//!   `useSensitivityIntegrator false`): one Jacobian per interval, like the forward-Euler one, but its
+//!   linear model stays stable for stiff contacts where I + dt A_c has eigenvalues outside the unit circle.
 //!
 //! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
 
@@ -33,8 +37,10 @@ pub enum Scheme {
 pub enum Sensitivity {
     /// Exact Jacobians of the discrete map (sensitivity ODE integrated with the same scheme).
     Exact,
-    /// A = I + dt A_c, B = dt B_c at (x_n, u_n): the authors' toolbox default.
+    /// A = I + dt A_c, B = dt B_c at (x_n, u_n): the toolbox's `FORWARD_EULER` approximation.
     ForwardEulerApprox,
+    /// A = (I - dt A_c)^-1, B = A dt B_c at (x_n, u_n): the toolbox's default `BACKWARD_EULER`.
+    BackwardEulerApprox,
 }
 
 /// Discretisation settings of one control interval.
@@ -255,6 +261,61 @@ fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
     }
 }
 
+/// Solves L [A B] = [A B] in place by Gaussian elimination with partial pivoting (L is overwritten);
+/// false when L is singular. Generic over const sizes, which nalgebra's LU is not.
+fn solve_two<const NX: usize, const NU: usize>(
+    l: &mut SMatrix<f64, NX, NX>,
+    a: &mut SMatrix<f64, NX, NX>,
+    b: &mut SMatrix<f64, NX, NU>,
+) -> bool {
+    for k in 0..NX {
+        let p = (k..NX)
+            .max_by(|&i, &j| l[(i, k)].abs().total_cmp(&l[(j, k)].abs()))
+            .unwrap_or(k);
+        let pivot = l[(p, k)];
+        if !(pivot.abs() > 0.0) || !pivot.is_finite() {
+            return false;
+        }
+        if p != k {
+            l.swap_rows(k, p);
+            a.swap_rows(k, p);
+            b.swap_rows(k, p);
+        }
+        for i in k + 1..NX {
+            let m = l[(i, k)] / pivot;
+            if m != 0.0 {
+                for j in k..NX {
+                    l[(i, j)] -= m * l[(k, j)];
+                }
+                for j in 0..NX {
+                    a[(i, j)] -= m * a[(k, j)];
+                }
+                for j in 0..NU {
+                    b[(i, j)] -= m * b[(k, j)];
+                }
+            }
+        }
+    }
+    for k in (0..NX).rev() {
+        let d = l[(k, k)];
+        for j in 0..NX {
+            let mut v = a[(k, j)];
+            for i in k + 1..NX {
+                v -= l[(k, i)] * a[(i, j)];
+            }
+            a[(k, j)] = v / d;
+        }
+        for j in 0..NU {
+            let mut v = b[(k, j)];
+            for i in k + 1..NX {
+                v -= l[(k, i)] * b[(i, j)];
+            }
+            b[(k, j)] = v / d;
+        }
+    }
+    true
+}
+
 impl<M, const NX: usize, const NU: usize> DiscreteDynamics<NX, NU> for Integrated<M>
 where
     M: ContinuousModel<NX, NU>,
@@ -295,6 +356,24 @@ where
                     a[(i, i)] += 1.0;
                 }
                 *b *= dt;
+                self.step(n, x, u)
+            }
+            Sensitivity::BackwardEulerApprox => {
+                let dt = self.settings.dt;
+                let mut lhs = SMatrix::<f64, NX, NX>::zeros();
+                self.model.f_jac(x, u, &mut lhs, b);
+                lhs *= -dt;
+                for i in 0..NX {
+                    lhs[(i, i)] += 1.0;
+                }
+                a.fill_with_identity();
+                *b *= dt;
+                // A singular I - dt A_c (an eigenvalue of A_c at 1/dt) leaves the linear model undefined:
+                // NaN makes the solver report a non-finite model at this stage.
+                if !solve_two(&mut lhs, a, b) {
+                    a.fill(f64::NAN);
+                    b.fill(f64::NAN);
+                }
                 self.step(n, x, u)
             }
         }
@@ -541,6 +620,61 @@ mod tests {
         let b_c = SMatrix::<f64, 2, 2>::new(0.0, 0.0, 1.0 + 2.0 * 0.7, 0.4 * 0.7);
         assert!((a - (SMatrix::identity() + a_c * dt)).amax() < 1e-15);
         assert!((b - b_c * dt).amax() < 1e-15);
+    }
+
+    #[test]
+    fn backward_euler_approximation_solves_identity_minus_dt_times_continuous_jacobian() {
+        let x = SVector::<f64, 2>::new(0.7, -1.3);
+        let u = SVector::<f64, 2>::new(0.4, 2.0);
+        let dt = 0.05;
+        let d = Integrated::new(
+            Pendulum,
+            IntegratorSettings {
+                scheme: Scheme::Rk4,
+                substeps: 4,
+                dt,
+                sensitivity: Sensitivity::BackwardEulerApprox,
+            },
+        )
+        .unwrap();
+        let mut a = SMatrix::zeros();
+        let mut b = SMatrix::zeros();
+        let xn = d.step_with_sensitivities(0, &x, &u, &mut a, &mut b);
+        assert_eq!(xn, d.step(0, &x, &u));
+        let a_c = SMatrix::<f64, 2, 2>::new(0.0, 1.0, -9.81 * 0.7f64.cos() + 0.8, -0.3);
+        let b_c = SMatrix::<f64, 2, 2>::new(0.0, 0.0, 1.0 + 2.0 * 0.7, 0.4 * 0.7);
+        let lhs = SMatrix::<f64, 2, 2>::identity() - a_c * dt;
+        assert!((lhs * a - SMatrix::<f64, 2, 2>::identity()).amax() < 1e-14);
+        assert!((lhs * b - b_c * dt).amax() < 1e-14);
+    }
+
+    #[test]
+    fn backward_euler_model_of_a_stiff_decay_is_stable_where_forward_euler_is_not() {
+        // x' = -1000 x over dt = 10 ms: the true factor is exp(-10); forward Euler's linear model says
+        // 1 - 10 = -9, backward Euler's 1 / 11.
+        let settings = |sensitivity| IntegratorSettings {
+            scheme: Scheme::Rk4,
+            substeps: 40,
+            dt: 0.01,
+            sensitivity,
+        };
+        let factor = |sensitivity| {
+            let d = Integrated::new(Linear1(-1000.0), settings(sensitivity)).unwrap();
+            let (mut a, mut b) = (SMatrix::zeros(), SMatrix::zeros());
+            d.step_with_sensitivities(
+                0,
+                &SVector::from([1.0]),
+                &SVector::from([0.0]),
+                &mut a,
+                &mut b,
+            );
+            (a[0], b[0])
+        };
+        let (a_fwd, _) = factor(Sensitivity::ForwardEulerApprox);
+        let (a_bwd, b_bwd) = factor(Sensitivity::BackwardEulerApprox);
+        assert!((a_fwd + 9.0).abs() < 1e-12);
+        assert!((a_bwd - 1.0 / 11.0).abs() < 1e-15);
+        assert!((b_bwd - 0.01 / 11.0).abs() < 1e-15);
     }
 
     /// x' = lambda x + u: the exact flow over dt is exp(lambda dt) x + (exp(lambda dt) - 1)/lambda u.
