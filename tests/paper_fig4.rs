@@ -91,6 +91,23 @@ fn run_writes_summary_plot_and_animation() {
         runs[0]["final_cost"].as_f64().unwrap(),
         summary.runs[0].final_cost
     );
+    // iterations_to_1pct: the first iterate within 1 % of the lowest converged final cost with
+    // defects below 1e-2, recomputed here from the iterations.
+    let minimum = results
+        .iter()
+        .filter(|r| r.converged())
+        .map(|r| r.last().cost)
+        .fold(f64::INFINITY, f64::min);
+    for (run, r) in summary.runs.iter().zip(&results) {
+        let near = |i: &gnms::solver::IterationRecord| {
+            (i.cost - minimum).abs() <= 1e-2 * minimum && i.defect_sum < 1e-2
+        };
+        let expected = r.iterations.iter().position(near);
+        assert_eq!(run.iterations_to_1pct, expected, "{}", run.algorithm);
+        if r.converged() {
+            assert!(expected.is_some(), "{}", run.algorithm);
+        }
+    }
     let svg = std::fs::read_to_string(dir.join("fig4.svg")).unwrap();
     assert!(svg.contains("<svg") && svg.contains("control update"));
     let anim = std::fs::read_to_string(dir.join("trot.svg")).unwrap();

@@ -8,7 +8,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use gnms_solver::{ContinuousModel, LineSearch, Settings, SolveResult, Solver, Variant};
+use gnms_solver::{ContinuousModel, LineSearch, Settings, SolveResult, Solver, Status, Variant};
 use serde::Serialize;
 
 use super::common::{plot_panels, progress, status_name, write_file, write_json, Line, Panel};
@@ -71,6 +71,10 @@ pub struct RunSummary {
     pub time_s: f64,
     /// Contraction rate estimated from the control updates (extra field).
     pub contraction_rate: Option<f64>,
+    /// First iteration within 1 % of the common minimum (the lowest final cost of the converged runs)
+    /// with total defect below 1e-2 (extra field): what the paper's "within 20 iterations" reads off a
+    /// cost plot, where the termination test counts the iterations to round-off.
+    pub iterations_to_1pct: Option<usize>,
 }
 
 /// summary.json of Fig. 4.
@@ -137,11 +141,13 @@ pub fn run<M: ContinuousModel<NX, NU> + Clone>(
             final_defect_sum: last.defect_sum,
             time_s,
             contraction_rate: r.contraction_rate(),
+            iterations_to_1pct: None,
         });
         results.push(r);
         bar.inc(1);
     }
     bar.finish_and_clear();
+    mark_near_minimum(&mut runs, &results);
     let summary = Fig4Summary {
         experiment: "fig4",
         runs,
@@ -154,6 +160,24 @@ pub fn run<M: ContinuousModel<NX, NU> + Clone>(
     };
     write_outputs(robot, opts, &summary, &results)?;
     Ok((summary, results))
+}
+
+/// Fills `iterations_to_1pct` of every run against the lowest final cost of the converged runs.
+fn mark_near_minimum(runs: &mut [RunSummary], results: &[SolveResult<NX, NU>]) {
+    let minimum = results
+        .iter()
+        .filter(|r| r.status == Status::Converged)
+        .map(|r| r.last().cost)
+        .fold(f64::INFINITY, f64::min);
+    if !minimum.is_finite() {
+        return;
+    }
+    for (run, r) in runs.iter_mut().zip(results) {
+        run.iterations_to_1pct = r
+            .iterations
+            .iter()
+            .position(|i| (i.cost - minimum).abs() <= 1e-2 * minimum.abs() && i.defect_sum < 1e-2);
+    }
 }
 
 fn write_outputs(
@@ -257,16 +281,17 @@ pub fn print_table(w: &mut dyn Write, s: &Fig4Summary) -> std::io::Result<()> {
     )?;
     writeln!(
         w,
-        "{:<15} {:<34} {:>6} {:>14} {:>11} {:>7} {:>9}",
-        "algorithm", "status", "iters", "final cost", "defects", "C", "time s"
+        "{:<15} {:<34} {:>6} {:>6} {:>14} {:>11} {:>7} {:>9}",
+        "algorithm", "status", "iters", "to 1%", "final cost", "defects", "C", "time s"
     )?;
     for r in &s.runs {
         writeln!(
             w,
-            "{:<15} {:<34} {:>6} {:>14.8e} {:>11.3e} {:>7} {:>9.2}",
+            "{:<15} {:<34} {:>6} {:>6} {:>14.8e} {:>11.3e} {:>7} {:>9.2}",
             r.algorithm,
             r.status,
             r.iterations,
+            r.iterations_to_1pct.map_or("-".into(), |k| k.to_string()),
             r.final_cost,
             r.final_defect_sum,
             r.contraction_rate.map_or("-".into(), |c| format!("{c:.3}")),
