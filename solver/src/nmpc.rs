@@ -25,7 +25,9 @@
 //! Warm start by shifting ([`Nmpc::shift`] with s stages): states, controls, feedforward and gains move s
 //! stages towards the front; the tail is padded by holding the last entries, i.e. x_{N-s+1..N} = old x_N,
 //! u_{N-s..N-1} = old u_{N-1}, and the same for the gains, feedforwards and the closed-loop references.
-//! (The Control Toolbox pads the same way.) The padded tail is only the starting point of the next
+//! (The Control Toolbox pads the same way.) A cost that knows a better guess (a tracking cost's
+//! reference) offers it through [`RecedingCost::tail_guess`], and the new stages are then taken from it
+//! (states, controls and rollout references; the gains are still held). The padded tail is only the starting point of the next
 //! iteration: for multiple shooting the held states are free start states whose defects the next
 //! iteration closes; for iLQR the rollout overwrites them.
 //!
@@ -54,6 +56,14 @@ use std::time::Instant;
 pub trait RecedingCost<const NX: usize, const NU: usize>: Cost<NX, NU> {
     /// Moves the horizon `stages` stages forward in time.
     fn advance(&mut self, stages: usize);
+
+    /// A guess for the current horizon, states x_0..x_N and controls u_0..u_{N-1} (e.g. the reference
+    /// of a tracking cost), from which [`Nmpc::shift`] pads the stages it brings in. `None` (the
+    /// default): pad by holding the last entries.
+    #[allow(clippy::type_complexity)]
+    fn tail_guess(&self) -> Option<(&[SVector<f64, NX>], &[SVector<f64, NU>])> {
+        None
+    }
 }
 
 /// A cost whose stages do not depend on absolute time (a regulator): advancing the horizon changes
@@ -481,6 +491,32 @@ where
             shift_pad(&mut self.sol.gain, stages);
             self.problem.cost.advance(stages);
             self.start_stage += stages as u64;
+            if let Some((xg, ug)) = self.problem.cost.tail_guess() {
+                for (what, expected, found) in [
+                    ("tail guess x", n + 1, xg.len()),
+                    ("tail guess u", n, ug.len()),
+                ] {
+                    if found != expected {
+                        return Err(SolverError::WrongLength {
+                            what,
+                            expected,
+                            found,
+                        }
+                        .into());
+                    }
+                }
+                // The new stages follow the guess: states and controls, and as the closed-loop rollout
+                // reference (u = u_g + L (x - x_g), the held gain, no feedforward).
+                for i in n + 1 - stages..=n {
+                    self.x[i] = xg[i];
+                    self.ref_x[i] = xg[i];
+                }
+                for i in n - stages..n {
+                    self.u[i] = ug[i];
+                    self.ref_u[i] = ug[i];
+                    self.sol.ff[i].fill(0.0);
+                }
+            }
         }
         self.times.shift_ms = ms(t);
         Ok(())
