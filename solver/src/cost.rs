@@ -185,6 +185,16 @@ impl<const NX: usize, const NU: usize> QuadraticTrackingCost<NX, NU> {
     }
 }
 
+impl<const NX: usize, const NU: usize> QuadraticTrackingCost<NX, NU> {
+    /// Heap memory of the references and per-stage weights in bytes (linear in N).
+    pub fn heap_bytes(&self) -> usize {
+        std::mem::size_of_val(&self.x_ref[..])
+            + std::mem::size_of_val(&self.u_ref[..])
+            + std::mem::size_of_val(&self.q[..])
+            + std::mem::size_of_val(&self.r[..])
+    }
+}
+
 impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX, NU> {
     fn stage(&self, n: usize, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
         let ex = x - self.x_ref[n];

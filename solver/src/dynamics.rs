@@ -38,4 +38,19 @@ pub trait DiscreteDynamics<const NX: usize, const NU: usize>: Sync {
         a: &mut SMatrix<f64, NX, NX>,
         b: &mut SMatrix<f64, NX, NU>,
     ) -> SVector<f64, NX>;
+
+    /// A_n and B_n alone, for a caller that already has F(x_n, u_n): the solver linearises the
+    /// iterate its rollout has just produced. By default [`Self::step_with_sensitivities`] with the
+    /// state dropped; an implementation whose Jacobians do not come out of the state's integration (an
+    /// approximation at (x_n, u_n)) overrides it and skips the integration.
+    fn sensitivities(
+        &self,
+        n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+    ) {
+        self.step_with_sensitivities(n, x, u, a, b);
+    }
 }

@@ -20,7 +20,7 @@
 //! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
 
 use crate::dynamics::{ContinuousModel, DiscreteDynamics};
-use crate::kernels::{mul_nn, Accum};
+use crate::kernels::{mul_nn, Accum, Isa};
 use nalgebra::{SMatrix, SVector};
 
 /// The explicit one-step scheme used for each sub-step.
@@ -261,59 +261,172 @@ fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
     }
 }
 
-/// Solves L [A B] = [A B] in place by Gaussian elimination with partial pivoting (L is overwritten);
-/// false when L is singular. Generic over const sizes, which nalgebra's LU is not.
-fn solve_two<const NX: usize, const NU: usize>(
-    l: &mut SMatrix<f64, NX, NX>,
-    a: &mut SMatrix<f64, NX, NX>,
-    b: &mut SMatrix<f64, NX, NU>,
+/// Gauss-Jordan elimination with partial pivoting: `m` := m^-1 in place and `rhs` := m^-1 rhs, false
+/// when m is numerically singular (a pivot not above NX eps max|m_ij|) or not finite; then the
+/// contents are unspecified.
+///
+/// Why Gauss-Jordan and this loop order: with column-major storage every update is a full-length
+/// column operation, col_j -= f t_j with the multiplier column f, so each of the NX pivots costs
+/// (NX - 1 + NU) contiguous axpys of length NX that vectorise completely (no triangular loop bounds),
+/// NX^2 (NX + NU) multiply-adds in all, as many as LU with two triangular solves. The inverse is built
+/// in place (column k of m, which elimination turns into e_k, holds column k of the inverse), and the
+/// row interchanges are undone at the end as column interchanges in reverse order. The right-hand
+/// sides need no unscrambling: their rows were interchanged with the system's.
+#[inline(always)]
+fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
+    m: &mut [[f64; NX]; NX],
+    rhs: &mut [[f64; NX]; NU],
 ) -> bool {
-    for k in 0..NX {
-        let p = (k..NX)
-            .max_by(|&i, &j| l[(i, k)].abs().total_cmp(&l[(j, k)].abs()))
-            .unwrap_or(k);
-        let pivot = l[(p, k)];
-        if !(pivot.abs() > 0.0) || !pivot.is_finite() {
-            return false;
-        }
-        if p != k {
-            l.swap_rows(k, p);
-            a.swap_rows(k, p);
-            b.swap_rows(k, p);
-        }
-        for i in k + 1..NX {
-            let m = l[(i, k)] / pivot;
-            if m != 0.0 {
-                for j in k..NX {
-                    l[(i, j)] -= m * l[(k, j)];
-                }
-                for j in 0..NX {
-                    a[(i, j)] -= m * a[(k, j)];
-                }
-                for j in 0..NU {
-                    b[(i, j)] -= m * b[(k, j)];
-                }
-            }
+    // col - f t, fused when the variant has FMA (without it `mul_add` would be a libm call).
+    #[inline(always)]
+    fn axpy<const N: usize, const FMA: bool>(col: &mut [f64; N], f: &[f64; N], t: f64) {
+        for i in 0..N {
+            col[i] = if FMA {
+                (-f[i]).mul_add(t, col[i])
+            } else {
+                col[i] - f[i] * t
+            };
         }
     }
-    for k in (0..NX).rev() {
-        let d = l[(k, k)];
-        for j in 0..NX {
-            let mut v = a[(k, j)];
-            for i in k + 1..NX {
-                v -= l[(k, i)] * a[(i, j)];
+    // Pivots at or below round-off of the largest entry mean a (numerically) singular m.
+    let tiny = NX as f64 * f64::EPSILON * m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
+    let mut perm = [0usize; NX];
+    for k in 0..NX {
+        let mut p = k;
+        let mut best = m[k][k].abs();
+        for i in k + 1..NX {
+            let v = m[k][i].abs();
+            if v > best {
+                best = v;
+                p = i;
             }
-            a[(k, j)] = v / d;
         }
-        for j in 0..NU {
-            let mut v = b[(k, j)];
-            for i in k + 1..NX {
-                v -= l[(k, i)] * b[(i, j)];
+        perm[k] = p;
+        if p != k {
+            m.iter_mut().for_each(|c| c.swap(k, p));
+            rhs.iter_mut().for_each(|c| c.swap(k, p));
+        }
+        let pivot = m[k][k];
+        if !(pivot.is_finite() && pivot.abs() > tiny) {
+            return false;
+        }
+        let inv = 1.0 / pivot;
+        let mut f = m[k];
+        f[k] = 0.0;
+        for (j, col) in m.iter_mut().enumerate() {
+            if j != k {
+                let t = col[k] * inv;
+                axpy::<NX, FMA>(col, &f, t);
+                col[k] = t;
             }
-            b[(k, j)] = v / d;
+        }
+        for col in rhs.iter_mut() {
+            let t = col[k] * inv;
+            axpy::<NX, FMA>(col, &f, t);
+            col[k] = t;
+        }
+        for (c, fi) in m[k].iter_mut().zip(&f) {
+            *c = -fi * inv;
+        }
+        m[k][k] = inv;
+    }
+    for k in (0..NX).rev() {
+        if perm[k] != k {
+            m.swap(k, perm[k]);
         }
     }
     true
+}
+
+/// The compiled variants of [`gauss_jordan_body`], as in [`crate::kernels`]: baseline, AVX2 + FMA and
+/// AVX-512, chosen at run time.
+macro_rules! gauss_jordan_variant {
+    ($name:ident, $fma:literal $(, $feat:literal)?) => {
+        $(#[target_feature(enable = $feat)])?
+        fn $name<const NX: usize, const NU: usize>(
+            m: &mut [[f64; NX]; NX],
+            rhs: &mut [[f64; NX]; NU],
+        ) -> bool {
+            gauss_jordan_body::<NX, NU, $fma>(m, rhs)
+        }
+    };
+}
+gauss_jordan_variant!(gauss_jordan_baseline, false);
+#[cfg(target_arch = "x86_64")]
+gauss_jordan_variant!(gauss_jordan_avx2, true, "avx2,fma");
+#[cfg(target_arch = "x86_64")]
+gauss_jordan_variant!(gauss_jordan_avx512, true, "avx512f,avx2,fma");
+
+/// m := m^-1 and rhs := m^-1 rhs (see [`gauss_jordan_body`]) with the best variant of this CPU; false
+/// when m is singular.
+fn gauss_jordan<const NX: usize, const NU: usize>(
+    m: &mut SMatrix<f64, NX, NX>,
+    rhs: &mut SMatrix<f64, NX, NU>,
+) -> bool {
+    let (m, rhs) = (&mut m.data.0, &mut rhs.data.0);
+    match Isa::detect() {
+        // SAFETY: `Isa::detect` returns these only after `is_x86_feature_detected!` confirmed every
+        // feature the variant is compiled with.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { gauss_jordan_avx512(m, rhs) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { gauss_jordan_avx2(m, rhs) },
+        _ => gauss_jordan_baseline(m, rhs),
+    }
+}
+
+impl<M> Integrated<M> {
+    /// A_n, B_n by the chosen [`Sensitivity`], with the end state when it comes out of the same
+    /// computation (`Exact`: the state is integrated with the sensitivities) and `None` for the
+    /// one-Jacobian approximations at (x_n, u_n) with the full dt, which never integrate the state.
+    fn sensitivities_with_state<const NX: usize, const NU: usize>(
+        &self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+    ) -> Option<SVector<f64, NX>>
+    where
+        M: ContinuousModel<NX, NU>,
+    {
+        let dt = self.settings.dt;
+        match self.settings.sensitivity {
+            Sensitivity::Exact => {
+                let h = self.h();
+                a.fill_with_identity();
+                b.fill(0.0);
+                let mut y = *x;
+                for i in 0..self.settings.substeps {
+                    y = substep_sens(&self.model, self.settings.scheme, &y, u, h, a, b, i == 0);
+                }
+                return Some(y);
+            }
+            Sensitivity::ForwardEulerApprox => {
+                self.model.f_jac(x, u, a, b);
+                *a *= dt;
+                for i in 0..NX {
+                    a[(i, i)] += 1.0;
+                }
+                *b *= dt;
+            }
+            Sensitivity::BackwardEulerApprox => {
+                // A = (I - dt A_c)^-1 and B = A dt B_c in one elimination, A built in place.
+                self.model.f_jac(x, u, a, b);
+                *a *= -dt;
+                for i in 0..NX {
+                    a[(i, i)] += 1.0;
+                }
+                *b *= dt;
+                // A singular I - dt A_c (an eigenvalue of A_c at 1/dt) leaves the linear model
+                // undefined: NaN makes the solver report a non-finite model at this stage.
+                if !gauss_jordan(a, b) {
+                    a.fill(f64::NAN);
+                    b.fill(f64::NAN);
+                }
+            }
+        }
+        None
+    }
 }
 
 impl<M, const NX: usize, const NU: usize> DiscreteDynamics<NX, NU> for Integrated<M>
@@ -337,46 +450,21 @@ where
         a: &mut SMatrix<f64, NX, NX>,
         b: &mut SMatrix<f64, NX, NU>,
     ) -> SVector<f64, NX> {
-        match self.settings.sensitivity {
-            Sensitivity::Exact => {
-                let h = self.h();
-                a.fill_with_identity();
-                b.fill(0.0);
-                let mut y = *x;
-                for i in 0..self.settings.substeps {
-                    y = substep_sens(&self.model, self.settings.scheme, &y, u, h, a, b, i == 0);
-                }
-                y
-            }
-            Sensitivity::ForwardEulerApprox => {
-                let dt = self.settings.dt;
-                self.model.f_jac(x, u, a, b);
-                *a *= dt;
-                for i in 0..NX {
-                    a[(i, i)] += 1.0;
-                }
-                *b *= dt;
-                self.step(n, x, u)
-            }
-            Sensitivity::BackwardEulerApprox => {
-                let dt = self.settings.dt;
-                let mut lhs = SMatrix::<f64, NX, NX>::zeros();
-                self.model.f_jac(x, u, &mut lhs, b);
-                lhs *= -dt;
-                for i in 0..NX {
-                    lhs[(i, i)] += 1.0;
-                }
-                a.fill_with_identity();
-                *b *= dt;
-                // A singular I - dt A_c (an eigenvalue of A_c at 1/dt) leaves the linear model undefined:
-                // NaN makes the solver report a non-finite model at this stage.
-                if !solve_two(&mut lhs, a, b) {
-                    a.fill(f64::NAN);
-                    b.fill(f64::NAN);
-                }
-                self.step(n, x, u)
-            }
-        }
+        self.sensitivities_with_state(x, u, a, b)
+            .unwrap_or_else(|| self.step(n, x, u))
+    }
+
+    /// The approximations skip the state: one f_jac (and for backward Euler one elimination) instead
+    /// of that plus the sub-steps' 4 f each.
+    fn sensitivities(
+        &self,
+        _n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+    ) {
+        self.sensitivities_with_state(x, u, a, b);
     }
 }
 
@@ -646,6 +734,99 @@ mod tests {
         let lhs = SMatrix::<f64, 2, 2>::identity() - a_c * dt;
         assert!((lhs * a - SMatrix::<f64, 2, 2>::identity()).amax() < 1e-14);
         assert!((lhs * b - b_c * dt).amax() < 1e-14);
+    }
+
+    /// A 10x10 matrix with a zero diagonal (a row interchange at the first pivot and more after) and
+    /// a dominant superdiagonal, and 3 right-hand sides.
+    fn pivoting_system() -> (SMatrix<f64, 10, 10>, SMatrix<f64, 10, 3>) {
+        let m = SMatrix::<f64, 10, 10>::from_fn(|i, j| {
+            if i == j {
+                0.0
+            } else {
+                ((i * 7 + j * 3) % 11) as f64 / 5.0 - 1.0
+                    + if (i + 1) % 10 == j { 4.0 } else { 0.0 }
+            }
+        });
+        let rhs = SMatrix::<f64, 10, 3>::from_fn(|i, j| ((i + 2 * j) % 5) as f64 - 2.0);
+        (m, rhs)
+    }
+
+    #[test]
+    fn gauss_jordan_inverts_and_solves_with_row_interchanges() {
+        let (m, rhs) = pivoting_system();
+        // nalgebra's LU-based inverse as the independent reference.
+        let inv = m.try_inverse().expect("regular test matrix");
+        let solve = |f: fn(&mut [[f64; 10]; 10], &mut [[f64; 10]; 3]) -> bool| {
+            let (mut a, mut b) = (m, rhs);
+            assert!(f(&mut a.data.0, &mut b.data.0));
+            (a, b)
+        };
+        let dispatched = |a: &mut [[f64; 10]; 10], b: &mut [[f64; 10]; 3]| {
+            let (mut am, mut bm) = (
+                SMatrix::from_data(nalgebra::ArrayStorage(*a)),
+                SMatrix::from_data(nalgebra::ArrayStorage(*b)),
+            );
+            let ok = gauss_jordan(&mut am, &mut bm);
+            (*a, *b) = (am.data.0, bm.data.0);
+            ok
+        };
+        for (name, (a, b)) in [
+            ("baseline", solve(gauss_jordan_baseline)),
+            ("detected", solve(dispatched)),
+        ] {
+            assert!(
+                (a - inv).amax() < 1e-12 * inv.amax(),
+                "{name}: inverse {a} vs {inv}"
+            );
+            assert!((m * b - rhs).amax() < 1e-12, "{name}: m x = rhs");
+        }
+    }
+
+    #[test]
+    fn gauss_jordan_reports_singular_and_non_finite_matrices() {
+        let (mut m, rhs) = pivoting_system();
+        // Row 3 = row 1 + row 2: singular.
+        for j in 0..10 {
+            m[(3, j)] = m[(1, j)] + m[(2, j)];
+        }
+        let (mut a, mut b) = (m, rhs);
+        assert!(!gauss_jordan(&mut a, &mut b));
+        let (mut a, mut b) = (pivoting_system().0, rhs);
+        a[(4, 4)] = f64::NAN;
+        assert!(!gauss_jordan(&mut a, &mut b));
+    }
+
+    #[test]
+    fn backward_euler_approximation_of_a_ten_state_model_inverts_identity_minus_dt_a_c() {
+        let w = SMatrix::<f64, 10, 10>::from_fn(|i, j| ((i * 7 + j * 3) % 11) as f64 / 5.0 - 1.0);
+        let bc = SMatrix::<f64, 10, 3>::from_fn(|i, j| ((i + 2 * j) % 5) as f64 / 4.0 - 0.5);
+        let m = Tanh10 { w, b: bc };
+        let x = SVector::<f64, 10>::from_fn(|i, _| (i as f64 * 0.37).sin());
+        let u = SVector::<f64, 3>::new(0.3, -0.7, 1.1);
+        // dt large enough that I - dt A_c is far from the identity.
+        let dt = 0.8;
+        let (mut a_c, mut b_c) = (SMatrix::zeros(), SMatrix::zeros());
+        m.f_jac(&x, &u, &mut a_c, &mut b_c);
+        let d = Integrated::new(
+            m,
+            IntegratorSettings {
+                scheme: Scheme::Rk4,
+                substeps: 2,
+                dt,
+                sensitivity: Sensitivity::BackwardEulerApprox,
+            },
+        )
+        .unwrap();
+        let (mut a, mut b) = (SMatrix::zeros(), SMatrix::zeros());
+        let xn = d.step_with_sensitivities(0, &x, &u, &mut a, &mut b);
+        assert_eq!(xn, d.step(0, &x, &u));
+        let lhs = SMatrix::<f64, 10, 10>::identity() - a_c * dt;
+        assert!((lhs * a - SMatrix::<f64, 10, 10>::identity()).amax() < 1e-13);
+        assert!((lhs * b - b_c * dt).amax() < 1e-13);
+        // `sensitivities` gives the same matrices without the state.
+        let (mut a2, mut b2) = (SMatrix::zeros(), SMatrix::zeros());
+        d.sensitivities(0, &x, &u, &mut a2, &mut b2);
+        assert_eq!((a2, b2), (a, b));
     }
 
     #[test]

@@ -437,6 +437,32 @@ where
         &self.ws.sol
     }
 
+    /// Heap memory of the workspace in bytes: the per-stage buffers (iterate, trial iterate, LQ data and
+    /// solution), allocated once in [`Self::new`], so linear in N.
+    pub fn heap_bytes(&self) -> usize {
+        fn bytes<T>(v: &[T]) -> usize {
+            std::mem::size_of_val(v)
+        }
+        let ws = &self.ws;
+        let (lq, sol) = (&ws.lq, &ws.sol);
+        bytes(&ws.x)
+            + bytes(&ws.u)
+            + bytes(&ws.x_trial)
+            + bytes(&ws.u_trial)
+            + bytes(&ws.d_trial)
+            + bytes(&ws.stage_cost)
+            + bytes(&lq.a)
+            + bytes(&lq.b)
+            + bytes(&lq.d)
+            + bytes(&lq.stage)
+            + bytes(&sol.ff)
+            + bytes(&sol.gain)
+            + bytes(&sol.value_hess)
+            + bytes(&sol.value_grad)
+            + bytes(&sol.dx)
+            + bytes(&sol.du)
+    }
+
     /// Runs Algorithm 1 from `guess` until a stopping test holds.
     pub fn solve(
         &mut self,
@@ -960,7 +986,7 @@ where
         let dynamics = &problem.dynamics;
         for_each_pair(pool, &mut lq.a[s0..s1], &mut lq.b[s0..s1], |j, a, b| {
             let i = s0 + j;
-            dynamics.step_with_sensitivities(i, &x[i], &u[i], a, b);
+            dynamics.sensitivities(i, &x[i], &u[i], a, b);
         });
     }
     if let Some(stage) = (s0..s1).find(|&i| !all_finite(&lq.a[i]) || !all_finite(&lq.b[i])) {

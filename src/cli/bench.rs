@@ -1,24 +1,29 @@
 //! `gnms bench [--quick] [--json PATH|-]`: the performance measurements of issue 6 in one process, on
 //! the generated HyQ model and the trot problem of `gnms::paper::trot` (dt = 4 ms):
 //!
-//! - `iteration_ms`: one iteration of iLQR-GNMS(M) (M = [`INTERVALS`]) at N = 125 on 2 threads, for
-//!   RK4 and explicit Euler, each with the fewest sub-steps (1, 2, 4, ...) for which the trot
-//!   problem's PD-rollout guess stays finite, exact sensitivities, backtracking line search; each sample re-initialises the solver from
-//!   the PD-rollout guess and times the first iteration (median and 90th percentile);
-//! - `per_stage_us`: the same iteration's time divided by N, for N from 100 to 10000 (linearity);
+//! - `iteration_ms`: one iteration of iLQR-GNMS(M) (M = [`INTERVALS`]) at N = 125 on 2 threads, with
+//!   backtracking line search, for each discretisation [`Mode`]: RK4 and explicit Euler with exact
+//!   sensitivities, and the toolbox's default, RK4 states with backward-Euler sensitivities
+//!   A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per stage). Each scheme uses the fewest sub-steps
+//!   (1, 2, 4, ...) for which the trot problem's PD-rollout guess stays finite. Each sample
+//!   re-initialises the solver from the guess and times the first iteration (median and 90th
+//!   percentile); `phases_ms` splits the median sample into the solver's phases;
+//! - `per_stage_us`: the cheapest mode's iteration time divided by N, for N from 100 to 10000
+//!   (linearity), with the workspace's memory per stage;
 //! - `rollout_speedup_2t`: time of the sensitivity and rollout phases on 1 thread over 2 threads;
 //! - `riccati_gflops`: the backward sweep's rate, counting [`riccati_stage_flops`] per stage, against
 //!   `matmul_gflops`, the rate of a plain `SMatrix` 36x36 product;
 //! - `generated_f_us`, `generated_jac_us`: the emitted `f` and `f_jac` (f + A_c + B_c).
 //!
 //! Times are wall clock on a possibly shared machine; the table prints the core count and load.
+//! `--repeat MODE` only runs that mode's N = 125 iteration for `--seconds` (for `perf` or callgrind).
 
 use super::CliResult;
 use gnms::generated::hyq::{self, HyqModel};
 use gnms::paper::trot::{self, pd_rollout, TrotConfig, NU, NX};
 use gnms::solver::{
-    Integrated, IntegratorSettings, LineSearch, Problem, Scheme, Sensitivity, Settings, Solver,
-    Variant,
+    Integrated, IntegratorSettings, IterationOutcome, IterationRecord, LineSearch, Problem, Scheme,
+    Sensitivity, Settings, Solver, Variant,
 };
 use nalgebra::SMatrix;
 use std::collections::BTreeMap;
@@ -38,12 +43,37 @@ pub struct BenchArgs {
     /// Write the results as JSON to PATH (`-`: standard output, the table then goes to stderr).
     #[arg(long)]
     pub json: Option<String>,
+    /// Only run the N = 125 iteration of this mode (`euler`, `rk4` or `backward-euler`) for
+    /// `--seconds`, then print its median phases: a steady load for `perf record` or callgrind.
+    #[arg(long, value_name = "MODE")]
+    pub repeat: Option<String>,
+    /// Duration of `--repeat` in seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Solver threads of `--repeat`.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
 }
 
 #[derive(Debug, serde::Serialize)]
 struct Quantiles {
     median: f64,
     p90: f64,
+}
+
+/// The median of each phase over the samples of one mode (ms); `other` is the rest of the iteration
+/// (merit weight, slope, bookkeeping).
+#[derive(Debug, serde::Serialize)]
+struct Phases {
+    sensitivities: f64,
+    quadratisation: f64,
+    backward: f64,
+    forward: f64,
+    rollout: f64,
+    line_search: f64,
+    other: f64,
+    /// Line-search trials (rollouts) of the median sample.
+    trials: usize,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -57,16 +87,28 @@ struct Report {
     generated_f_us: f64,
     // Extra fields.
     cores: usize,
+    /// 1-minute load average when the run started (Linux; `null` elsewhere).
+    load_average: Option<f64>,
     /// Sub-steps per 4 ms interval of each mode (the fewest that keep the trot guess finite).
     substeps: BTreeMap<String, usize>,
+    phases_ms: BTreeMap<String, Phases>,
     intervals: usize,
     dt: f64,
+    /// The mode of `per_stage_us`, `rollout_speedup_2t` and `riccati_stage_us`.
+    scaling_mode: String,
+    /// Samples behind each `per_stage_us` median.
+    per_stage_samples: BTreeMap<usize, usize>,
+    /// Line-search trials of the median sample at each N.
+    per_stage_trials: BTreeMap<usize, usize>,
+    /// Heap memory of the solver's workspace and the tracking cost, per stage (bytes).
+    memory_per_stage_bytes: f64,
     riccati_stage_us: f64,
     rollout_sensitivity_ms_1t: f64,
     rollout_sensitivity_ms_2t: f64,
-    /// The paper's best NMPC rate on HyQ (103 Hz) over 1 / the RK4 iteration time.
+    /// The paper's best NMPC rate on HyQ (103 Hz).
     paper_rate_hz: f64,
-    rk4_iteration_rate_hz: f64,
+    /// 1 / iteration time of each mode.
+    iteration_rate_hz: BTreeMap<String, f64>,
 }
 
 /// Floating-point operations of one Gauss-Newton Riccati stage (eqs. 10-12) with dense n x n and
@@ -84,7 +126,8 @@ pub fn riccati_stage_flops(n: usize, m: usize) -> f64 {
         + 4.0 * m * n * n
 }
 
-fn quantile(v: &mut [f64], q: f64) -> f64 {
+fn quantile(v: &[f64], q: f64) -> f64 {
+    let mut v = v.to_vec();
     v.sort_by(|a, b| a.total_cmp(b));
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
@@ -105,11 +148,34 @@ fn time_us(rounds: usize, calls: usize, mut f: impl FnMut()) -> f64 {
 type HyqProblem =
     Problem<Integrated<HyqModel>, gnms::solver::QuadraticTrackingCost<NX, NU>, NX, NU>;
 
-/// A discretisation of the 4 ms control interval.
+/// A discretisation of the 4 ms control interval: the state's scheme and sub-steps, and how the
+/// sensitivities A_n, B_n are obtained.
 #[derive(Debug, Clone, Copy)]
 struct Mode {
     scheme: Scheme,
     substeps: usize,
+    sensitivity: Sensitivity,
+    /// Backtracking (Alg. 1) for the exact Jacobians; full steps, as in the NMPC loop (Alg. 2), for
+    /// the approximations, whose LQ step need not be a descent direction of the merit (from the trot
+    /// guess no backtracking trial is accepted).
+    line_search: LineSearch,
+}
+
+impl Mode {
+    /// The key of the mode in the table and JSON, e.g. `rk4 x2 exact`, `backward-euler rk4 x2`.
+    fn name(&self) -> String {
+        let scheme = match self.scheme {
+            Scheme::Euler => "euler",
+            Scheme::Rk4 => "rk4",
+        };
+        match self.sensitivity {
+            Sensitivity::Exact => format!("{scheme} x{} exact", self.substeps),
+            Sensitivity::BackwardEulerApprox => {
+                format!("backward-euler {scheme} x{}", self.substeps)
+            }
+            Sensitivity::ForwardEulerApprox => format!("forward-euler {scheme} x{}", self.substeps),
+        }
+    }
 }
 
 /// Sub-step counts tried, cheapest first, for the cheapest stable discretisation of each scheme.
@@ -136,7 +202,7 @@ fn problem(
             scheme: mode.scheme,
             substeps: mode.substeps,
             dt: DT,
-            sensitivity: Sensitivity::Exact,
+            sensitivity: mode.sensitivity,
         },
     )?;
     let guess = pd_rollout(&dynamics, &t.stand, t.problem.stages)?;
@@ -149,58 +215,145 @@ fn problem(
     Ok((p, guess))
 }
 
-/// Phase times (ms) of the first iteration from the guess, `samples` times.
+/// The solver of `mode` over N stages and its guess.
+type Bench = (
+    Solver<Integrated<HyqModel>, gnms::solver::QuadraticTrackingCost<NX, NU>, NX, NU>,
+    gnms::solver::InitialGuess<NX, NU>,
+);
+
+fn solver(stages: usize, mode: Mode, threads: usize) -> Result<Bench, Box<dyn std::error::Error>> {
+    let (p, guess) = problem(stages, mode)?;
+    let settings = Settings {
+        variant: Variant::ilqr_gnms(INTERVALS.min(stages)),
+        max_iterations: 1,
+        line_search: mode.line_search,
+        threads,
+        ..Settings::default()
+    };
+    Ok((Solver::new(p, settings)?, guess))
+}
+
+/// Re-initialises from the guess and times the first iteration.
+fn first_iteration(b: &mut Bench) -> Result<IterationRecord, Box<dyn std::error::Error>> {
+    let (solver, guess) = b;
+    solver.initialize(guess)?;
+    match solver.iterate()? {
+        IterationOutcome::Continue(r) | IterationOutcome::Converged(r) => Ok(r),
+        IterationOutcome::Stopped(s) => Err(format!("the timed iteration stopped: {s:?}").into()),
+    }
+}
+
+/// Records of the first iteration from the guess, `samples` times after one warm-up sample (caches,
+/// page faults of a fresh workspace, the pool's threads).
 fn iterations(
     stages: usize,
     mode: Mode,
     threads: usize,
     samples: usize,
-) -> Result<Vec<gnms::solver::IterationRecord>, Box<dyn std::error::Error>> {
-    let (p, guess) = problem(stages, mode)?;
-    let settings = Settings {
-        variant: Variant::ilqr_gnms(INTERVALS.min(stages)),
-        max_iterations: 1,
-        line_search: LineSearch::default(),
-        threads,
-        ..Settings::default()
-    };
-    let mut solver = Solver::new(p, settings)?;
-    let mut out = Vec::with_capacity(samples);
-    for _ in 0..samples + 1 {
-        solver.initialize(&guess)?;
-        match solver.iterate()? {
-            gnms::solver::IterationOutcome::Continue(r)
-            | gnms::solver::IterationOutcome::Converged(r) => out.push(r),
-            gnms::solver::IterationOutcome::Stopped(s) => {
-                return Err(format!("the timed iteration stopped: {s:?}").into())
-            }
-        }
+) -> Result<Vec<IterationRecord>, Box<dyn std::error::Error>> {
+    let mut b = solver(stages, mode, threads)?;
+    first_iteration(&mut b)?;
+    (0..samples).map(|_| first_iteration(&mut b)).collect()
+}
+
+/// The median sample's phase split.
+fn phases(recs: &[IterationRecord]) -> Phases {
+    let mut order: Vec<usize> = (0..recs.len()).collect();
+    order.sort_by(|&a, &b| recs[a].time_ms.total_cmp(&recs[b].time_ms));
+    let r = &recs[order[(recs.len() - 1) / 2]];
+    let t = r.times;
+    Phases {
+        sensitivities: t.sensitivities_ms,
+        quadratisation: t.quadratisation_ms,
+        backward: t.backward_ms,
+        forward: t.forward_ms,
+        rollout: t.rollout_ms,
+        line_search: t.line_search_ms,
+        other: r.time_ms
+            - t.sensitivities_ms
+            - t.quadratisation_ms
+            - t.backward_ms
+            - t.forward_ms
+            - t.line_search_ms,
+        trials: r.line_search_trials,
     }
-    // The first sample warms caches and the pool up.
-    out.remove(0);
-    Ok(out)
+}
+
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// The cheapest stable discretisation of each scheme over the timed horizon, and the toolbox's
+/// default on RK4's: `[euler exact, rk4 exact, backward-euler rk4]`.
+fn modes() -> Result<[Mode; 3], Box<dyn std::error::Error>> {
+    let cheapest = |scheme| {
+        SUBSTEPS
+            .iter()
+            .map(|&substeps| Mode {
+                scheme,
+                substeps,
+                sensitivity: Sensitivity::Exact,
+                line_search: LineSearch::default(),
+            })
+            .find(|&m| problem(125, m).is_ok())
+            .ok_or_else(|| format!("{scheme:?}: the trot guess diverges even with 32 sub-steps"))
+    };
+    let euler = cheapest(Scheme::Euler)?;
+    let rk4 = cheapest(Scheme::Rk4)?;
+    let backward = Mode {
+        sensitivity: Sensitivity::BackwardEulerApprox,
+        line_search: LineSearch::FullStep,
+        ..rk4
+    };
+    Ok([euler, rk4, backward])
+}
+
+fn repeat(mode: &str, seconds: f64, threads: usize) -> CliResult {
+    let [euler, rk4, backward] = modes()?;
+    let mode = match mode {
+        "euler" => euler,
+        "rk4" => rk4,
+        "backward-euler" => backward,
+        other => return Err(format!("unknown mode {other}: euler, rk4 or backward-euler").into()),
+    };
+    let mut b = solver(125, mode, threads)?;
+    first_iteration(&mut b)?;
+    let start = Instant::now();
+    let mut recs = Vec::new();
+    while start.elapsed().as_secs_f64() < seconds {
+        recs.push(first_iteration(&mut b)?);
+    }
+    let times: Vec<f64> = recs.iter().map(|r| r.time_ms).collect();
+    let p = phases(&recs);
+    println!(
+        "{}, {threads} thread(s), {} iterations: median {:.3} ms, p90 {:.3} ms; median sample: {p:?}",
+        mode.name(),
+        recs.len(),
+        quantile(&times, 0.5),
+        quantile(&times, 0.9)
+    );
+    Ok(())
 }
 
 pub fn run(args: BenchArgs) -> CliResult {
+    if let Some(mode) = &args.repeat {
+        return repeat(mode, args.seconds, args.threads);
+    }
     let quick = args.quick;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let load = load_average();
     let samples = if quick { 15 } else { 60 };
+    let modes = modes()?;
+    // The cheapest mode (one Jacobian per stage) carries the scaling measurements.
+    let scaling = modes[2];
 
-    // Generated code.
-    // The cheapest stable discretisation of each scheme over the timed horizon.
-    let mut modes = Vec::new();
-    for (name, scheme) in [("rk4", Scheme::Rk4), ("euler", Scheme::Euler)] {
-        let mode = SUBSTEPS
-            .iter()
-            .map(|&substeps| Mode { scheme, substeps })
-            .find(|&m| problem(125, m).is_ok())
-            .ok_or_else(|| format!("{name}: the trot guess diverges even with 32 sub-steps"))?;
-        modes.push((name, mode));
-    }
-    let rk4 = modes[0].1;
-
-    // At the settled stand (the feet carry the weight), zero torques.
-    let x = problem(2, rk4)?.0.x0;
+    // Generated code, at the settled stand (the feet carry the weight), zero torques.
+    let x = problem(2, modes[1])?.0.x0;
     let (mut xa, mut fa) = ([0.0; NX], [0.0; NX]);
     xa.copy_from_slice(x.as_slice());
     let ua = [0.0; NU];
@@ -214,33 +367,37 @@ pub fn run(args: BenchArgs) -> CliResult {
 
     // Iterations at N = 125.
     let mut iteration_ms = BTreeMap::new();
-    for &(name, mode) in &modes {
-        let mut t: Vec<f64> = iterations(125, mode, 2, samples)?
-            .iter()
-            .map(|r| r.time_ms)
-            .collect();
+    let mut phases_ms = BTreeMap::new();
+    for mode in modes {
+        let recs = iterations(125, mode, 2, samples)?;
+        let t: Vec<f64> = recs.iter().map(|r| r.time_ms).collect();
         iteration_ms.insert(
-            name.to_string(),
+            mode.name(),
             Quantiles {
-                median: quantile(&mut t, 0.5),
-                p90: quantile(&mut t, 0.9),
+                median: quantile(&t, 0.5),
+                p90: quantile(&t, 0.9),
             },
         );
+        phases_ms.insert(mode.name(), phases(&recs));
     }
 
-    // Rollout and sensitivity phases, 1 vs 2 threads; backward sweep rate.
-    let phase = |threads| -> Result<(f64, f64), Box<dyn std::error::Error>> {
-        let recs = iterations(125, rk4, threads, samples)?;
-        let mut roll: Vec<f64> = recs
-            .iter()
-            .map(|r| r.times.sensitivities_ms + r.times.rollout_ms)
-            .collect();
-        let mut back: Vec<f64> = recs.iter().map(|r| r.times.backward_ms).collect();
-        Ok((quantile(&mut roll, 0.5), quantile(&mut back, 0.5)))
-    };
-    let (roll1, back1) = phase(1)?;
-    let (roll2, _) = phase(2)?;
-    let riccati_stage_us = back1 * 1e3 / 125.0;
+    // Rollout and sensitivity phases, 1 vs 2 threads, as A/B pairs of samples taken alternately so
+    // that a change of the machine's load hits both; backward sweep rate.
+    let mut one = solver(125, scaling, 1)?;
+    let mut two = solver(125, scaling, 2)?;
+    first_iteration(&mut one)?;
+    first_iteration(&mut two)?;
+    let (mut roll1, mut roll2, mut back) = (Vec::new(), Vec::new(), Vec::new());
+    let phase = |r: &IterationRecord| r.times.sensitivities_ms + r.times.rollout_ms;
+    for _ in 0..samples {
+        let r = first_iteration(&mut one)?;
+        roll1.push(phase(&r));
+        back.push(r.times.backward_ms);
+        roll2.push(phase(&first_iteration(&mut two)?));
+    }
+    drop((one, two));
+    let (roll1, roll2) = (quantile(&roll1, 0.5), quantile(&roll2, 0.5));
+    let riccati_stage_us = quantile(&back, 0.5) * 1e3 / 125.0;
     let riccati_gflops = riccati_stage_flops(NX, NU) / (riccati_stage_us * 1e3);
 
     // Plain SMatrix 36x36 product.
@@ -253,35 +410,46 @@ pub fn run(args: BenchArgs) -> CliResult {
     });
     let matmul_gflops = 2.0 * (NX * NX * NX) as f64 / (matmul_us * 1e3);
 
-    // Linearity in N.
+    // Linearity in N: the same work per stage, so a time per stage that grows with N would be
+    // memory traffic or a non-linear step. Samples so that every N gets a few seconds at most.
     let horizons: &[usize] = if quick {
         &[100, 500, 2000]
     } else {
         &[100, 1000, 10000]
     };
     let mut per_stage_us = BTreeMap::new();
+    let mut per_stage_samples = BTreeMap::new();
+    let mut per_stage_trials = BTreeMap::new();
+    let mut memory_per_stage_bytes = 0.0;
     for &n in horizons {
-        let reps = if n >= 5000 {
-            3
-        } else if quick {
-            5
-        } else {
-            10
+        let reps = match (n, quick) {
+            (n, _) if n >= 5000 => 5,
+            (n, true) if n >= 1000 => 5,
+            (_, true) => 15,
+            (n, false) if n >= 1000 => 15,
+            (_, false) => 60,
         };
-        let mut t: Vec<f64> = iterations(n, rk4, 2, reps)?
-            .iter()
-            .map(|r| r.time_ms * 1e3 / n as f64)
-            .collect();
-        per_stage_us.insert(n, quantile(&mut t, 0.5));
+        let mut b = solver(n, scaling, 2)?;
+        memory_per_stage_bytes =
+            (b.0.heap_bytes() + b.0.problem().cost.heap_bytes()) as f64 / n as f64;
+        first_iteration(&mut b)?;
+        let recs: Vec<IterationRecord> = (0..reps)
+            .map(|_| first_iteration(&mut b))
+            .collect::<Result<_, _>>()?;
+        let t: Vec<f64> = recs.iter().map(|r| r.time_ms * 1e3 / n as f64).collect();
+        per_stage_us.insert(n, quantile(&t, 0.5));
+        per_stage_samples.insert(n, reps);
+        per_stage_trials.insert(n, phases(&recs).trials);
     }
 
-    let rk4_ms = iteration_ms["rk4"].median;
     let report = Report {
-        substeps: modes
+        substeps: modes.iter().map(|m| (m.name(), m.substeps)).collect(),
+        iteration_rate_hz: iteration_ms
             .iter()
-            .map(|(n, m)| (n.to_string(), m.substeps))
+            .map(|(k, q)| (k.clone(), 1e3 / q.median))
             .collect(),
         iteration_ms,
+        phases_ms,
         per_stage_us,
         rollout_speedup_2t: roll1 / roll2,
         riccati_gflops,
@@ -289,13 +457,17 @@ pub fn run(args: BenchArgs) -> CliResult {
         generated_jac_us,
         generated_f_us,
         cores,
+        load_average: load,
         intervals: INTERVALS,
         dt: DT,
+        scaling_mode: scaling.name(),
+        per_stage_samples,
+        per_stage_trials,
+        memory_per_stage_bytes,
         riccati_stage_us,
         rollout_sensitivity_ms_1t: roll1,
         rollout_sensitivity_ms_2t: roll2,
         paper_rate_hz: 103.0,
-        rk4_iteration_rate_hz: 1e3 / rk4_ms,
     };
     let table = table(&report);
     match args.json.as_deref() {
@@ -314,24 +486,49 @@ pub fn run(args: BenchArgs) -> CliResult {
 }
 
 fn table(r: &Report) -> String {
+    let load = r
+        .load_average
+        .map_or_else(String::new, |l| format!(", load {l:.2}"));
     let mut s = format!(
-        "gnms bench: HyQ 36x12, trot problem, dt = {} ms, iLQR-GNMS({}), {} cores\n",
+        "gnms bench: HyQ 36x12, trot problem, dt = {} ms, iLQR-GNMS({}), {} cores{load}\n",
         r.dt * 1e3,
         r.intervals,
         r.cores
     );
     for (mode, q) in &r.iteration_ms {
+        let p = &r.phases_ms[mode];
         s += &format!(
-            "  iteration N=125, 2 threads, {mode:<5} x{:<2} median {:8.3} ms  p90 {:8.3} ms\n",
-            r.substeps[mode], q.median, q.p90
+            "  iteration N=125, 2 threads, {mode:<22} median {:7.3} ms  p90 {:7.3} ms  ({:.0} Hz = {:.1}x the paper's {} Hz)\n",
+            q.median, q.p90, r.iteration_rate_hz[mode], r.iteration_rate_hz[mode] / r.paper_rate_hz, r.paper_rate_hz
+        );
+        s += &format!(
+            "      phases: sensitivities {:.3}, cost models {:.3}, backward {:.3}, forward {:.3}, line search {:.3} ({} trials, rollouts {:.3}), other {:.3} ms\n",
+            p.sensitivities, p.quadratisation, p.backward, p.forward, p.line_search, p.trials, p.rollout, p.other
         );
     }
     for (n, v) in &r.per_stage_us {
-        s += &format!("  per stage, N = {n:<6}            {v:8.2} us\n");
+        s += &format!(
+            "  per stage, N = {n:<6} ({}, {} samples, {} trials) {v:8.2} us\n",
+            r.scaling_mode, r.per_stage_samples[n], r.per_stage_trials[n]
+        );
     }
+    let (lo, hi) = r
+        .per_stage_us
+        .values()
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
     s += &format!(
-        "  rollout+sensitivities 1t / 2t     {:8.3} / {:.3} ms = {:.2}x\n",
-        r.rollout_sensitivity_ms_1t, r.rollout_sensitivity_ms_2t, r.rollout_speedup_2t
+        "  per-stage spread (max/min - 1)    {:8.1} %, memory {:.1} kB per stage\n",
+        (hi / lo - 1.0) * 100.0,
+        r.memory_per_stage_bytes / 1e3
+    );
+    s += &format!(
+        "  rollout+sensitivities 1t / 2t     {:8.3} / {:.3} ms = {:.2}x ({})\n",
+        r.rollout_sensitivity_ms_1t,
+        r.rollout_sensitivity_ms_2t,
+        r.rollout_speedup_2t,
+        r.scaling_mode
     );
     s += &format!(
         "  Riccati stage                     {:8.2} us = {:.2} GFLOP/s (SMatrix 36x36 product {:.2} GFLOP/s)\n",
@@ -340,12 +537,6 @@ fn table(r: &Report) -> String {
     s += &format!(
         "  generated f / f+A_c+B_c           {:8.3} / {:.3} us\n",
         r.generated_f_us, r.generated_jac_us
-    );
-    s += &format!(
-        "  RK4 iteration rate {:.0} Hz = {:.1}x the paper's {} Hz\n",
-        r.rk4_iteration_rate_hz,
-        r.rk4_iteration_rate_hz / r.paper_rate_hz,
-        r.paper_rate_hz
     );
     s
 }
