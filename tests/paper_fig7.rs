@@ -1,8 +1,9 @@
-//! fig7 pieces at test size: the receding trot cost moves with the horizon, the plant's mass mismatch
-//! acts through the contacts only, a short closed-loop run trots without falling, and `run` writes the
-//! summary.json of issue 5.
+//! fig7 pieces at test size: the receding trot cost moves with the horizon, the tiled reference
+//! repeats its gait period, the plant's mass mismatch acts through the contacts only, short
+//! closed-loop runs with the paper's full steps trot without falling, and `run` writes the summary.json
+//! of issue 5.
 
-use gnms::paper::fig7::{self, Fig7Config, RecedingTrot};
+use gnms::paper::fig7::{self, Fig7Config, Fig7Task, RecedingTrot};
 use gnms::paper::plant::{Clock, PlantModel, TaskCost};
 use gnms::paper::trot;
 use gnms::solver::{ContinuousModel, Cost, RecedingCost, Variant};
@@ -65,6 +66,8 @@ fn trunk_mass_mismatch_changes_contact_dynamics_not_free_fall() {
     }
 }
 
+/// Test size: a 20-stage horizon, a reference of 1.2 s (the stand and the tiled second gait period)
+/// from 4 iLQR iterations, 0.3 s simulated on a fixed clock.
 fn small(algorithms: Vec<Variant>) -> Fig7Config {
     Fig7Config {
         duration: 0.3,
@@ -72,6 +75,8 @@ fn small(algorithms: Vec<Variant>) -> Fig7Config {
         threads: 2,
         algorithms,
         warmup_iterations: 10,
+        reference_iterations: 4,
+        reference_duration: 1.2,
         progress: false,
         // Charged computation times independent of the machine's load: a reproducible run.
         clock: Clock::Fixed {
@@ -83,13 +88,53 @@ fn small(algorithms: Vec<Variant>) -> Fig7Config {
 }
 
 #[test]
-fn a_short_closed_loop_run_tracks_the_trot_without_falling() {
+fn the_reference_is_a_rollout_tiled_with_its_gait_period() {
     let config = small(vec![]);
     let stand = stand();
-    let start = fig7::initial_solution(&config, &stand).unwrap();
+    let r = fig7::optimise_reference(&config, &stand).unwrap();
+    // 4 ms stages: the period is 0.5 s and starts at 0.7 s.
+    assert_eq!((r.period, r.periodic_from), (125, 175));
+    assert_eq!(r.x.len(), 301);
+    assert_eq!(r.x[0], stand.x);
+    for j in [0u64, 174, 175, 299] {
+        assert_eq!(r.state(j), &r.x[j as usize], "{j}");
+    }
+    for j in [300u64, 301, 1000, 175 + 125 * 40 + 17] {
+        let k = 175 + (j - 175) % 125;
+        assert_eq!(r.state(j), &r.x[k as usize], "{j}");
+        assert_eq!(r.control(j), &r.u[k as usize], "{j}");
+    }
+    // The seam is the jump from the end of the period back to its start.
+    assert_eq!(r.seam, (r.x[300] - r.x[175]).amax());
+    let too_short = Fig7Config {
+        reference_duration: 1.0,
+        ..config
+    };
+    assert!(fig7::optimise_reference(&too_short, &stand).is_err());
+}
+
+#[test]
+fn a_short_full_step_run_tracks_the_trot_without_falling() {
+    let config = small(vec![
+        Variant::ilqr(),
+        Variant::gnms(),
+        Variant::gnms_m(5),
+        Variant::ilqr_gnms(5),
+    ]);
+    assert_eq!(config.step, 1.0, "the paper's full step");
+    assert_eq!(config.task, Fig7Task::Tracking);
+    let setup = fig7::setup(&config).unwrap();
+    let reference = setup.reference.clone().unwrap();
     let plant = PlantModel::with_trunk_mass_scale(1.0).unwrap();
-    for v in [Variant::gnms(), Variant::ilqr_gnms(5)] {
-        let r = fig7::run_one(&config, v, &stand, &start, &plant, None).unwrap();
+    // How far the reference's joints move from the stand in the simulated window.
+    let excursion = (0..75u64)
+        .flat_map(|j| {
+            let q = reference.state(j).fixed_rows::<12>(6).into_owned();
+            (0..12).map(move |i| (q[i] - setup.stand.x[6 + i]).abs())
+        })
+        .fold(0.0, f64::max);
+    for &v in &config.algorithms {
+        let r = fig7::run_one(&config, v, &setup, &plant, None).unwrap();
         assert!(!r.fell, "{v}: {:?}", r.stopped);
         assert_eq!(r.stopped, None, "{v}");
         assert!(r.cycles >= 3, "{v}: {} cycles", r.cycles);
@@ -98,13 +143,34 @@ fn a_short_closed_loop_run_tracks_the_trot_without_falling() {
         // One trace row per 4 ms grid time.
         assert_eq!(r.trace.len(), 75);
         assert!(r.accumulated_cost.is_finite() && r.accumulated_cost > 0.0);
+        // The joints follow the reference closely compared with how far it moves.
+        let worst = r
+            .trace
+            .iter()
+            .zip(&r.trace_ref)
+            .map(|(row, rf)| {
+                (0..12)
+                    .map(|i| (row[4 + i] - rf[i]).abs())
+                    .fold(0.0, f64::max)
+            })
+            .fold(0.0, f64::max);
+        assert!(
+            worst < 0.2 * excursion,
+            "{v}: joint error {worst} vs excursion {excursion}"
+        );
         // The fixed clock makes the run independent of the machine's load: a second run is identical.
-        let again = fig7::run_one(&config, v, &stand, &start, &plant, None).unwrap();
-        assert_eq!(again.accumulated_cost, r.accumulated_cost, "{v}");
-        assert_eq!(again.trace, r.trace, "{v}");
+        if v == Variant::gnms() {
+            let again = fig7::run_one(&config, v, &setup, &plant, None).unwrap();
+            assert_eq!(again.accumulated_cost, r.accumulated_cost, "{v}");
+            assert_eq!(again.trace, r.trace, "{v}");
+        }
         // The trunk stays near its standing height.
         for row in &r.trace {
-            assert!((row[1] - stand.x[5]).abs() < 0.1, "{v}: z = {}", row[1]);
+            assert!(
+                (row[1] - setup.stand.x[5]).abs() < 0.1,
+                "{v}: z = {}",
+                row[1]
+            );
         }
     }
 }

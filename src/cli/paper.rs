@@ -29,6 +29,18 @@ pub enum Experiment {
 pub enum SensitivityArg {
     Exact,
     EulerApprox,
+    /// A = (I - dt A_c)^-1, B = A dt B_c: one Jacobian per stage (fig7's default).
+    BackwardEulerApprox,
+}
+
+impl SensitivityArg {
+    fn sensitivity(self) -> Sensitivity {
+        match self {
+            SensitivityArg::Exact => Sensitivity::Exact,
+            SensitivityArg::EulerApprox => Sensitivity::ForwardEulerApprox,
+            SensitivityArg::BackwardEulerApprox => Sensitivity::BackwardEulerApprox,
+        }
+    }
 }
 
 /// Run an experiment of the paper.
@@ -50,9 +62,9 @@ pub struct PaperArgs {
     /// RK4 sub-steps per control interval (default: fig4/5/6 two per 1 ms, fig7 its own).
     #[arg(long, value_name = "K")]
     pub substeps: Option<usize>,
-    /// fig4: sensitivities of the discrete dynamics.
-    #[arg(long, value_enum, default_value_t = SensitivityArg::Exact)]
-    pub sensitivity: SensitivityArg,
+    /// Sensitivities of the discrete dynamics (default: fig4 exact, fig7 its own).
+    #[arg(long, value_enum)]
+    pub sensitivity: Option<SensitivityArg>,
     /// fig4: the merit line search instead of full Gauss-Newton steps (the lifted methods stall with
     /// it on the trot, see the README).
     #[arg(long)]
@@ -65,6 +77,10 @@ pub struct PaperArgs {
     /// fig7: hold the stand (balance) instead of trotting, same weights.
     #[arg(long)]
     pub stand: bool,
+    /// fig7: the trot's time-varying joint references with the fig4 weights instead of tracking the
+    /// optimised trot (full steps diverge on it, see the README).
+    #[arg(long)]
+    pub joint_reference: bool,
     /// Solver threads (fig4) or sample threads (fig5/fig6).
     #[arg(long, value_name = "T", default_value_t = 2)]
     pub threads: usize,
@@ -146,10 +162,9 @@ fn run_fig4(args: &PaperArgs, out: PathBuf) -> CliResult {
     let mut opts = fig4::Fig4Options::paper(out);
     opts.trot.duration = args.duration.unwrap_or(if args.quick { 0.85 } else { 2.5 });
     opts.trot.substeps = args.substeps.unwrap_or(opts.trot.substeps);
-    opts.trot.sensitivity = match args.sensitivity {
-        SensitivityArg::Exact => Sensitivity::Exact,
-        SensitivityArg::EulerApprox => Sensitivity::ForwardEulerApprox,
-    };
+    opts.trot.sensitivity = args
+        .sensitivity
+        .map_or(Sensitivity::Exact, SensitivityArg::sensitivity);
     opts.full_step = !args.line_search;
     opts.max_iterations = args.max_iterations;
     opts.threads = args.threads;
@@ -170,19 +185,23 @@ fn run_fig4(args: &PaperArgs, out: PathBuf) -> CliResult {
 /// --threads the controller's threads, --sensitivity the controller's sensitivities, --stand a
 /// balance task instead of the trot.
 fn run_fig7(args: &PaperArgs, out: PathBuf) -> CliResult {
+    let defaults = paper::fig7::Fig7Config::default();
     let mut config = paper::fig7::Fig7Config {
         duration: args.duration.unwrap_or(if args.quick { 2.0 } else { 18.0 }),
         threads: args.threads,
-        trot: !args.stand,
-        step: args.step,
-        substeps: args
-            .substeps
-            .unwrap_or(paper::fig7::Fig7Config::default().substeps),
-        sensitivity: match args.sensitivity {
-            SensitivityArg::Exact => Sensitivity::Exact,
-            SensitivityArg::EulerApprox => Sensitivity::ForwardEulerApprox,
+        task: if args.stand {
+            paper::fig7::Fig7Task::Stand
+        } else if args.joint_reference {
+            paper::fig7::Fig7Task::JointReference
+        } else {
+            paper::fig7::Fig7Task::Tracking
         },
-        ..Default::default()
+        step: args.step,
+        substeps: args.substeps.unwrap_or(defaults.substeps),
+        sensitivity: args
+            .sensitivity
+            .map_or(defaults.sensitivity, SensitivityArg::sensitivity),
+        ..defaults
     };
     if let Some(list) = &args.algorithm {
         config.algorithms = list

@@ -85,8 +85,28 @@ pub struct Fig7Config {
     pub progress: bool,
     /// How the controller's computation time is charged (default: measured).
     pub clock: Clock,
-    /// Trot (the experiment) or stand still (a balance check of the loop with the same weights).
-    pub trot: bool,
+    /// What the controller is asked to do.
+    pub task: Fig7Task,
+    /// Tracking task: weight of the torque deviation from u* (times dt), [`TRACK_W_TORQUE`] by default.
+    pub torque_weight: f64,
+    /// Iteration limit of the offline trot optimisation that provides x*, u* ([`optimise_reference`]).
+    /// Every iLQR iterate is a rollout, so even a few iterations give a dynamically consistent
+    /// reference (the tests use that).
+    pub reference_iterations: usize,
+    /// Horizon of that optimisation, s ([`REFERENCE_DURATION`]); it must contain the tiled period.
+    pub reference_duration: f64,
+}
+
+/// The closed-loop task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fig7Task {
+    /// The experiment: track the trot optimised offline (x*, u*), tiled periodically ([`RecedingTracking`]).
+    Tracking,
+    /// The trot's time-varying joint references with the fig4 weights, made receding ([`RecedingTrot`]):
+    /// a motion the full Gauss-Newton step does not fit from one cycle to the next (README).
+    JointReference,
+    /// Hold the stand with the fig4 weights: a balance check of the loop.
+    Stand,
 }
 
 impl Default for Fig7Config {
@@ -112,7 +132,10 @@ impl Default for Fig7Config {
             fall_height: 0.35,
             fall_tilt: 0.8,
             progress: true,
-            trot: true,
+            task: Fig7Task::Tracking,
+            torque_weight: TRACK_W_TORQUE,
+            reference_iterations: 100,
+            reference_duration: REFERENCE_DURATION,
             clock: Clock::Measured,
         }
     }
@@ -159,30 +182,7 @@ pub struct RecedingTrot {
 
 impl RecedingTrot {
     pub fn new(stand: Stand, dt: f64, stages: usize) -> Self {
-        let mut q = State::zeros();
-        for i in 0..3 {
-            q[i] = W_ORIENT;
-        }
-        q[3] = W_POS_XY;
-        q[4] = W_POS_XY;
-        q[5] = W_POS_Z;
-        for i in 0..12 {
-            q[Q + i] = W_JOINT;
-            q[QD + i] = W_JOINT_VEL;
-        }
-        for i in OMEGA..QD {
-            q[i] = W_BASE_VEL;
-        }
-        let mut qf = State::zeros();
-        for i in 0..6 {
-            qf[i] = WF_POSE;
-        }
-        for i in 0..12 {
-            qf[Q + i] = WF_JOINT;
-        }
-        for i in OMEGA..NX {
-            qf[i] = WF_VEL;
-        }
+        let (q, qf) = fig4_weights();
         let mut c = Self {
             stand,
             dt,
@@ -287,6 +287,326 @@ impl TaskCost for RecedingTrot {
     }
 }
 
+/// Tracking task: torque weight (times dt) on u - u*(t). Twenty times the fig4 weight: the trot
+/// optimisation's torques are cheap, but in closed loop a cheap torque lets one full Gauss-Newton step
+/// change them by tens of Nm per stage on a model that is only locally right (README).
+pub const TRACK_W_TORQUE: f64 = 1.0;
+/// Duration of the trot optimised offline for the tracking reference: the stand, four gait periods and
+/// the final stand.
+pub const REFERENCE_DURATION: f64 = 2.2;
+/// The gait period tiled after the start: the second one (t in [0.7, 1.2) s), away from the start and
+/// from the final stand of the offline horizon.
+pub const REFERENCE_PERIOD_INDEX: usize = 1;
+
+/// The trot optimised offline on the controller's own discrete model (the fig4 cost and guess over
+/// [`REFERENCE_DURATION`] with the controller's stage length and sub-steps, iLQR with the line search as
+/// fig5's reference), extended without end by repeating one steady gait period: stage j < a + P is the
+/// optimised stage j, later stages are a + (j - a) mod P. Dynamically consistent except at the seams
+/// of the tiling, where the reference jumps by [`Self::seam`].
+#[derive(Debug, Clone)]
+pub struct TrotReference {
+    pub stand: Stand,
+    pub x: Vec<State>,
+    pub u: Vec<Control>,
+    /// First stage a of the tiled period.
+    pub periodic_from: usize,
+    /// Stages P of one gait period.
+    pub period: usize,
+    /// max_i |x*_{a+P} - x*_a|_i: the jump at each seam.
+    pub seam: f64,
+    pub cost: f64,
+    pub status: gnms_solver::Status,
+    pub iterations: usize,
+}
+
+impl TrotReference {
+    fn index(&self, j: u64) -> usize {
+        let (a, p) = (self.periodic_from as u64, self.period as u64);
+        if j < a + p {
+            j as usize
+        } else {
+            (a + (j - a) % p) as usize
+        }
+    }
+
+    /// x*(t_j) of the endless trot.
+    pub fn state(&self, j: u64) -> &State {
+        &self.x[self.index(j)]
+    }
+
+    /// u*(t_j) of the endless trot.
+    pub fn control(&self, j: u64) -> &Control {
+        &self.u[self.index(j)]
+    }
+}
+
+/// Optimises the reference trot of [`TrotReference`] for the controller's discretisation in `config`
+/// (always with exact sensitivities: they change the iterations, not the solution).
+pub fn optimise_reference(config: &Fig7Config, stand: &Stand) -> Result<TrotReference, Fig7Error> {
+    let mut exact = config.clone();
+    exact.sensitivity = Sensitivity::Exact;
+    let dynamics = mpc_dynamics(&exact)?;
+    let stages = (config.reference_duration / config.dt).round() as usize;
+    let gait = 2.0 * (trot::SWING_TIME + trot::DOUBLE_SUPPORT_TIME);
+    let whole = |t: f64, name| {
+        let k = (t / config.dt).round();
+        if (k * config.dt - t).abs() > 1e-9 {
+            Err(Fig7Error::Option {
+                name,
+                value: config.dt.to_string(),
+                why: "the gait's times must be whole numbers of MPC stages",
+            })
+        } else {
+            Ok(k as usize)
+        }
+    };
+    let period = whole(gait, "dt")?;
+    let periodic_from = whole(
+        trot::STAND_TIME + REFERENCE_PERIOD_INDEX as f64 * gait,
+        "dt",
+    )?;
+    if periodic_from + period > stages {
+        return Err(Fig7Error::Option {
+            name: "reference_duration",
+            value: config.reference_duration.to_string(),
+            why: "the optimised trot must contain the tiled gait period",
+        });
+    }
+    let guess = trot::pd_rollout(&dynamics, stand, stages)?;
+    let problem = Problem {
+        dynamics,
+        cost: trot::cost(stand, stages, config.dt)?,
+        x0: stand.x,
+        stages,
+    };
+    let settings = Settings {
+        variant: Variant::ilqr(),
+        max_iterations: config.reference_iterations,
+        j_rel_min: 1e-10,
+        d_max: 1e-9,
+        threads: config.threads,
+        ..Settings::default()
+    };
+    let r = Solver::new(problem, settings)?.solve(&guess)?;
+    let seam = (r.x[periodic_from + period] - r.x[periodic_from]).amax();
+    log::info!(
+        "fig7 reference: {:?} after {} iterations, cost {:.6e}, seam {seam:.3e}",
+        r.status,
+        r.iterations.len() - 1,
+        r.last().cost
+    );
+    Ok(TrotReference {
+        stand: stand.clone(),
+        cost: r.last().cost,
+        status: r.status,
+        iterations: r.iterations.len() - 1,
+        x: r.x,
+        u: r.u,
+        periodic_from,
+        period,
+        seam,
+    })
+}
+
+/// The tracking task of Fig. 7: l_j = dt/2 (|x - x*_j|²_Q + |u - u*_j|²_R) toward the endless
+/// reference trot, Q the fig4 running weights ([`super::trot`]), R = [`Fig7Config::torque_weight`];
+/// terminal 1/2 |x_N - x*_N|²_{Q_N} with the fig4 final weights.
+#[derive(Debug, Clone)]
+pub struct RecedingTracking {
+    reference: std::sync::Arc<TrotReference>,
+    stages: usize,
+    start: u64,
+    q_run: State,
+    r_run: f64,
+    q_final: State,
+    x_ref: Vec<State>,
+    u_ref: Vec<Control>,
+}
+
+impl RecedingTracking {
+    pub fn new(
+        reference: std::sync::Arc<TrotReference>,
+        dt: f64,
+        stages: usize,
+        torque_weight: f64,
+    ) -> Self {
+        let (q, qf) = fig4_weights();
+        let mut c = Self {
+            reference,
+            stages,
+            start: 0,
+            q_run: q * dt,
+            r_run: torque_weight * dt,
+            q_final: qf,
+            x_ref: Vec::with_capacity(stages + 1),
+            u_ref: Vec::with_capacity(stages),
+        };
+        c.refresh();
+        c
+    }
+
+    fn refresh(&mut self) {
+        self.x_ref.clear();
+        self.u_ref.clear();
+        for n in 0..=self.stages as u64 {
+            self.x_ref.push(*self.reference.state(self.start + n));
+        }
+        for n in 0..self.stages as u64 {
+            self.u_ref.push(*self.reference.control(self.start + n));
+        }
+    }
+
+    fn running_at(&self, xr: &State, ur: &Control, x: &State, u: &Control) -> f64 {
+        let (ex, eu) = (x - xr, u - ur);
+        0.5 * (ex.component_mul(&self.q_run).dot(&ex) + self.r_run * eu.norm_squared())
+    }
+}
+
+impl Cost<NX, NU> for RecedingTracking {
+    fn stage(&self, n: usize, x: &State, u: &Control) -> f64 {
+        self.running_at(&self.x_ref[n], &self.u_ref[n], x, u)
+    }
+
+    fn stage_quadratic(&self, n: usize, x: &State, u: &Control, out: &mut StageQuadratic<NX, NU>) {
+        let ex = x - self.x_ref[n];
+        let eu = u - self.u_ref[n];
+        out.q_x = ex.component_mul(&self.q_run);
+        out.q_u = eu * self.r_run;
+        out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
+        out.hess_xx = nalgebra::SMatrix::from_diagonal(&self.q_run);
+        out.hess_uu = nalgebra::SMatrix::identity() * self.r_run;
+        out.hess_ux.fill(0.0);
+    }
+
+    fn terminal(&self, x: &State) -> f64 {
+        let e = x - self.x_ref[self.stages];
+        0.5 * e.component_mul(&self.q_final).dot(&e)
+    }
+
+    fn terminal_quadratic(&self, x: &State, out: &mut TerminalQuadratic<NX>) {
+        let e = x - self.x_ref[self.stages];
+        out.q_x = e.component_mul(&self.q_final);
+        out.q = 0.5 * out.q_x.dot(&e);
+        out.hess_xx = nalgebra::SMatrix::from_diagonal(&self.q_final);
+    }
+
+    fn stages(&self) -> Option<usize> {
+        Some(self.stages)
+    }
+}
+
+impl RecedingCost<NX, NU> for RecedingTracking {
+    fn advance(&mut self, stages: usize) {
+        self.start += stages as u64;
+        self.refresh();
+    }
+
+    /// The stages a shift brings in start on the reference trot (holding the last state instead
+    /// would start them mid-swing with the feet frozen, which one full step does not repair).
+    fn tail_guess(&self) -> Option<(&[State], &[Control])> {
+        Some((&self.x_ref, &self.u_ref))
+    }
+}
+
+impl TaskCost for RecedingTracking {
+    fn running(&self, stage: u64, x: &State, u: &Control) -> f64 {
+        self.running_at(
+            self.reference.state(stage),
+            self.reference.control(stage),
+            x,
+            u,
+        )
+    }
+
+    fn joint_reference(&self, stage: u64) -> [f64; 12] {
+        let mut q = [0.0; 12];
+        q.copy_from_slice(&self.reference.state(stage).as_slice()[Q..Q + 12]);
+        q
+    }
+}
+
+/// The cost the controller runs: one type for the three tasks, so that one loop serves them.
+#[derive(Debug, Clone)]
+pub enum Fig7Cost {
+    Tracking(RecedingTracking),
+    /// The joint-reference trot or the stand.
+    Joint(RecedingTrot),
+}
+
+macro_rules! each {
+    ($self:expr, $c:ident => $e:expr) => {
+        match $self {
+            Fig7Cost::Tracking($c) => $e,
+            Fig7Cost::Joint($c) => $e,
+        }
+    };
+}
+
+impl Cost<NX, NU> for Fig7Cost {
+    fn stage(&self, n: usize, x: &State, u: &Control) -> f64 {
+        each!(self, c => c.stage(n, x, u))
+    }
+    fn stage_quadratic(&self, n: usize, x: &State, u: &Control, out: &mut StageQuadratic<NX, NU>) {
+        each!(self, c => c.stage_quadratic(n, x, u, out))
+    }
+    fn terminal(&self, x: &State) -> f64 {
+        each!(self, c => c.terminal(x))
+    }
+    fn terminal_quadratic(&self, x: &State, out: &mut TerminalQuadratic<NX>) {
+        each!(self, c => c.terminal_quadratic(x, out))
+    }
+    fn stages(&self) -> Option<usize> {
+        each!(self, c => Cost::stages(c))
+    }
+}
+
+impl RecedingCost<NX, NU> for Fig7Cost {
+    fn advance(&mut self, stages: usize) {
+        each!(self, c => c.advance(stages))
+    }
+    fn tail_guess(&self) -> Option<(&[State], &[Control])> {
+        each!(self, c => c.tail_guess())
+    }
+}
+
+impl TaskCost for Fig7Cost {
+    fn running(&self, stage: u64, x: &State, u: &Control) -> f64 {
+        each!(self, c => c.running(stage, x, u))
+    }
+    fn joint_reference(&self, stage: u64) -> [f64; 12] {
+        each!(self, c => TaskCost::joint_reference(c, stage))
+    }
+}
+
+/// The fig4 running weights (diagonal of Q, not yet times dt) and final weights (diagonal of Q_N).
+fn fig4_weights() -> (State, State) {
+    let mut q = State::zeros();
+    for i in 0..3 {
+        q[i] = W_ORIENT;
+    }
+    q[3] = W_POS_XY;
+    q[4] = W_POS_XY;
+    q[5] = W_POS_Z;
+    for i in 0..12 {
+        q[Q + i] = W_JOINT;
+        q[QD + i] = W_JOINT_VEL;
+    }
+    for i in OMEGA..QD {
+        q[i] = W_BASE_VEL;
+    }
+    let mut qf = State::zeros();
+    for i in 0..6 {
+        qf[i] = WF_POSE;
+    }
+    for i in 0..12 {
+        qf[Q + i] = WF_JOINT;
+    }
+    for i in OMEGA..NX {
+        qf[i] = WF_VEL;
+    }
+    (q, qf)
+}
+
 /// The controller's model: the generated HyQ dynamics over `dt` with `substeps` RK4 steps.
 pub type MpcDynamics = Integrated<gnms_generated::hyq::HyqModel>;
 
@@ -296,11 +616,49 @@ pub struct AlgorithmRun {
     pub result: SimResult,
 }
 
-fn task_cost(config: &Fig7Config, stand: &Stand) -> RecedingTrot {
-    if config.trot {
-        RecedingTrot::new(stand.clone(), config.dt, config.stages)
-    } else {
-        RecedingTrot::standing(stand.clone(), config.dt, config.stages)
+/// What every algorithm's run shares: the settled stand (the plant's initial state), the offline
+/// reference trot of the tracking task, and the controller state the runs start from.
+pub struct Fig7Setup {
+    pub stand: Stand,
+    pub reference: Option<std::sync::Arc<TrotReference>>,
+    pub start: InitialGuess<NX, NU>,
+}
+
+/// Settles the stand, optimises the reference (tracking task) and solves the first horizon.
+pub fn setup(config: &Fig7Config) -> Result<Fig7Setup, Fig7Error> {
+    validate(config)?;
+    let robot = trot::robot()?;
+    let stand = trot::settle(&robot, &gnms_generated::hyq::HyqModel, 1e-3, 1)?;
+    let reference = match config.task {
+        Fig7Task::Tracking => Some(std::sync::Arc::new(optimise_reference(config, &stand)?)),
+        Fig7Task::JointReference | Fig7Task::Stand => None,
+    };
+    let start = initial_solution(config, &stand, reference.as_ref())?;
+    Ok(Fig7Setup {
+        stand,
+        reference,
+        start,
+    })
+}
+
+fn task_cost(
+    config: &Fig7Config,
+    stand: &Stand,
+    reference: Option<&std::sync::Arc<TrotReference>>,
+) -> Fig7Cost {
+    match (config.task, reference) {
+        (Fig7Task::Tracking, Some(r)) => Fig7Cost::Tracking(RecedingTracking::new(
+            r.clone(),
+            config.dt,
+            config.stages,
+            config.torque_weight,
+        )),
+        (Fig7Task::Stand, _) => Fig7Cost::Joint(RecedingTrot::standing(
+            stand.clone(),
+            config.dt,
+            config.stages,
+        )),
+        _ => Fig7Cost::Joint(RecedingTrot::new(stand.clone(), config.dt, config.stages)),
     }
 }
 
@@ -318,17 +676,26 @@ fn mpc_dynamics(config: &Fig7Config) -> Result<MpcDynamics, Fig7Error> {
 }
 
 /// The controller state every algorithm starts from: the first horizon's problem solved offline
-/// (GNMS with the merit line search, from the stand's PD rollout, at most
-/// [`Fig7Config::warmup_iterations`] iterations), with its Riccati gains as the feedback law.
+/// (GNMS with the merit line search, at most [`Fig7Config::warmup_iterations`] iterations), with its
+/// Riccati gains as the feedback law. The guess is the reference's first horizon for the tracking
+/// task (already optimal: the solve only adds the gains), the stand's PD rollout otherwise.
 pub fn initial_solution(
     config: &Fig7Config,
     stand: &Stand,
+    reference: Option<&std::sync::Arc<TrotReference>>,
 ) -> Result<InitialGuess<NX, NU>, Fig7Error> {
     let dynamics = mpc_dynamics(config)?;
-    let guess = trot::pd_rollout(&dynamics, stand, config.stages)?;
+    let guess = match reference {
+        Some(r) => InitialGuess {
+            x: (0..=config.stages as u64).map(|j| *r.state(j)).collect(),
+            u: (0..config.stages as u64).map(|j| *r.control(j)).collect(),
+            feedback: None,
+        },
+        None => trot::pd_rollout(&dynamics, stand, config.stages)?,
+    };
     let problem = Problem {
         dynamics,
-        cost: task_cost(config, stand),
+        cost: task_cost(config, stand, reference),
         x0: stand.x,
         stages: config.stages,
     };
@@ -356,13 +723,13 @@ pub fn initial_solution(
 pub fn run_one(
     config: &Fig7Config,
     variant: Variant,
-    stand: &Stand,
-    start: &InitialGuess<NX, NU>,
+    setup: &Fig7Setup,
     plant: &PlantModel,
     bar: Option<&indicatif::ProgressBar>,
 ) -> Result<SimResult, Fig7Error> {
+    let (stand, start) = (&setup.stand, &setup.start);
     let dynamics = mpc_dynamics(config)?;
-    let cost = task_cost(config, stand);
+    let cost = task_cost(config, stand, setup.reference.as_ref());
     let task = cost.clone();
     let problem = Problem {
         dynamics,
@@ -418,6 +785,13 @@ fn validate(c: &Fig7Config) -> Result<(), Fig7Error> {
     if c.substeps == 0 || c.plant_substeps == 0 {
         return bad("substeps", "0".into(), "need at least one sub-step");
     }
+    if !(c.torque_weight.is_finite() && c.torque_weight > 0.0) {
+        return bad(
+            "torque_weight",
+            c.torque_weight.to_string(),
+            "must be finite and positive",
+        );
+    }
     Ok(())
 }
 
@@ -432,12 +806,8 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 /// Runs every algorithm, writes summary.json, fig7_runs.csv, fig7_trajectories.csv, fig7.svg and
 /// fig7_trajectories.svg into `out`, prints a table and returns the summary.
 pub fn run(config: &Fig7Config, out: &Path) -> Result<Fig7Summary, Fig7Error> {
-    validate(config)?;
-    let robot = trot::robot()?;
-    let model = gnms_generated::hyq::HyqModel;
-    let stand = trot::settle(&robot, &model, 1e-3, 1)?;
+    let setup = setup(config)?;
     let plant = PlantModel::with_trunk_mass_scale(config.mass_scale)?;
-    let start = initial_solution(config, &stand)?;
     let mut runs = Vec::new();
     let multi = indicatif::MultiProgress::new();
     if !config.progress {
@@ -453,7 +823,7 @@ pub fn run(config: &Fig7Config, out: &Path) -> Result<Fig7Summary, Fig7Error> {
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
         bar.set_prefix(variant.to_string());
-        let result = run_one(config, variant, &stand, &start, &plant, Some(&bar))?;
+        let result = run_one(config, variant, &setup, &plant, Some(&bar))?;
         bar.finish();
         runs.push(AlgorithmRun { variant, result });
     }
@@ -748,7 +1118,11 @@ fn plot_trajectories(path: &Path, runs: &[AlgorithmRun]) -> Result<(), Fig7Error
 fn print_table(config: &Fig7Config, runs: &[AlgorithmRun], s: &Fig7Summary) {
     println!(
         "fig7: HyQ {} NMPC, dt = {} ms, N = {}, {} s simulated, {} threads, trunk mass x{}",
-        if config.trot { "trot" } else { "stand" },
+        match config.task {
+            Fig7Task::Tracking => "trot tracking",
+            Fig7Task::JointReference => "trot joint-reference",
+            Fig7Task::Stand => "stand",
+        },
         config.dt * 1e3,
         config.stages,
         config.duration,
