@@ -1,15 +1,21 @@
 //! Fig. 7 (Sec. IV-D): HyQ trotting under NMPC in closed loop, for iLQR, GNMS, GNMS(25) and
 //! iLQR-GNMS(25): accumulated intermediate cost relative to iLQR and the average NMPC frequency.
 //!
-//! Setting: MPC dt = 4 ms (RK4, 4 sub-steps of 1 ms, exact sensitivities), N = 125 (0.5 s), one
-//! Gauss-Newton iteration per cycle, the rollouts, sensitivities and cost models on all cores; the plant
-//! is the same model with RK4 at 4 steps per 1 ms control tick ([`super::plant`], which also documents
-//! the simulated real-time clock). The task is the trot of [`super::trot`] made receding: the same
-//! weights, the joint reference `trot::joint_reference` at absolute time, trotting in place without
-//! end; the terminal cost pulls toward the reference at the horizon's end with the trot's final
-//! weights. Every algorithm starts from the same state (the settled stand) and from the same
-//! controller state ([`initial_solution`]: the first horizon solved offline, as a robot would before
-//! switching the controller on).
+//! Setting: MPC dt = 4 ms (RK4 with 3 sub-steps, backward-Euler sensitivities: one Jacobian per
+//! stage), N = 125 (0.5 s), one full Gauss-Newton iteration per cycle, the rollouts, sensitivities and
+//! cost models on all cores; the plant is the same model with RK4 at 4 steps per 1 ms control tick
+//! ([`super::plant`], which also documents the simulated real-time clock).
+//!
+//! The task (Sec. IV-C/D: "the trotting gait from Section IV-B is now considered in a tracking MPC
+//! problem"): the trot of [`super::trot`] is optimised offline on the controller's own discrete model
+//! ([`optimise_reference`]), one steady gait period of it is tiled without end ([`TrotReference`]),
+//! and the controller tracks that dynamically consistent x*, u* ([`RecedingTracking`]); the stages a
+//! shift brings in start on the reference ([`gnms_solver::RecedingCost::tail_guess`]). The receding
+//! version of the fig4 cost itself, with its time-varying joint references, remains as
+//! [`Fig7Task::JointReference`]: one full step per cycle does not contract on it (README). Every
+//! algorithm starts from the same state (the settled stand) and from the same controller state
+//! ([`initial_solution`]: the first horizon solved offline, as a robot would before switching the
+//! controller on).
 //!
 //! Fell: the trunk lower than [`Fig7Config::fall_height`] or rolled/pitched beyond
 //! [`Fig7Config::fall_tilt`]; the run then stops and its cost covers the simulated part only.
@@ -63,10 +69,12 @@ pub struct Fig7Config {
     pub dt: f64,
     /// MPC horizon N (paper: 125).
     pub stages: usize,
-    /// RK4 sub-steps per MPC stage in the controller's model.
+    /// RK4 sub-steps per MPC stage in the controller's model: 3 (1.33 ms), the fewest with which the
+    /// closed-loop trot stays up (2 diverge through the contacts; README).
     pub substeps: usize,
-    /// The controller's sensitivities: exact (the sensitivity ODE through every RK4 sub-step, 16
-    /// Jacobian evaluations per stage) or A = I + dt A_c (one per stage, the authors' toolbox default).
+    /// The controller's sensitivities: by default A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per
+    /// stage, the toolbox's default); exact ones (the sensitivity ODE through every sub-step, 4 K
+    /// Jacobians per stage) make the cycle about 6x slower, and A = I + dt A_c diverges (README).
     pub sensitivity: Sensitivity,
     /// RK4 steps of the plant per 1 ms control tick.
     pub plant_substeps: usize,
@@ -95,6 +103,9 @@ pub struct Fig7Config {
     pub reference_iterations: usize,
     /// Horizon of that optimisation, s ([`REFERENCE_DURATION`]); it must contain the tiled period.
     pub reference_duration: f64,
+    /// Tracking task: pad the shifted horizon from the reference (true) or by holding the last entries
+    /// as the Control Toolbox does (false, a comparison: GNMS diverges then, README).
+    pub reference_tail: bool,
 }
 
 /// The closed-loop task.
@@ -115,8 +126,8 @@ impl Default for Fig7Config {
             duration: 18.0,
             dt: 0.004,
             stages: 125,
-            substeps: 4,
-            sensitivity: Sensitivity::Exact,
+            substeps: 3,
+            sensitivity: Sensitivity::BackwardEulerApprox,
             plant_substeps: 4,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             mass_scale: 1.0,
@@ -136,6 +147,7 @@ impl Default for Fig7Config {
             torque_weight: TRACK_W_TORQUE,
             reference_iterations: 100,
             reference_duration: REFERENCE_DURATION,
+            reference_tail: true,
             clock: Clock::Measured,
         }
     }
@@ -287,10 +299,9 @@ impl TaskCost for RecedingTrot {
     }
 }
 
-/// Tracking task: torque weight (times dt) on u - u*(t). Twenty times the fig4 weight: the trot
-/// optimisation's torques are cheap, but in closed loop a cheap torque lets one full Gauss-Newton step
-/// change them by tens of Nm per stage on a model that is only locally right (README).
-pub const TRACK_W_TORQUE: f64 = 1.0;
+/// Tracking task: torque weight (times dt) on u - u*(t), the fig4 weight: on the consistent reference
+/// the full step contracts with it (a larger one, 0.2 or 1, changes nothing there; README).
+pub const TRACK_W_TORQUE: f64 = W_TORQUE;
 /// Duration of the trot optimised offline for the tracking reference: the stand, four gait periods and
 /// the final stand.
 pub const REFERENCE_DURATION: f64 = 2.2;
@@ -421,6 +432,8 @@ pub struct RecedingTracking {
     q_final: State,
     x_ref: Vec<State>,
     u_ref: Vec<Control>,
+    /// Whether [`RecedingCost::tail_guess`] offers the reference.
+    offer_tail: bool,
 }
 
 impl RecedingTracking {
@@ -440,6 +453,7 @@ impl RecedingTracking {
             q_final: qf,
             x_ref: Vec::with_capacity(stages + 1),
             u_ref: Vec::with_capacity(stages),
+            offer_tail: true,
         };
         c.refresh();
         c
@@ -504,7 +518,7 @@ impl RecedingCost<NX, NU> for RecedingTracking {
     /// The stages a shift brings in start on the reference trot (holding the last state instead
     /// would start them mid-swing with the feet frozen, which one full step does not repair).
     fn tail_guess(&self) -> Option<(&[State], &[Control])> {
-        Some((&self.x_ref, &self.u_ref))
+        self.offer_tail.then_some((&self.x_ref, &self.u_ref))
     }
 }
 
@@ -647,12 +661,12 @@ fn task_cost(
     reference: Option<&std::sync::Arc<TrotReference>>,
 ) -> Fig7Cost {
     match (config.task, reference) {
-        (Fig7Task::Tracking, Some(r)) => Fig7Cost::Tracking(RecedingTracking::new(
-            r.clone(),
-            config.dt,
-            config.stages,
-            config.torque_weight,
-        )),
+        (Fig7Task::Tracking, Some(r)) => {
+            let mut c =
+                RecedingTracking::new(r.clone(), config.dt, config.stages, config.torque_weight);
+            c.offer_tail = config.reference_tail;
+            Fig7Cost::Tracking(c)
+        }
         (Fig7Task::Stand, _) => Fig7Cost::Joint(RecedingTrot::standing(
             stand.clone(),
             config.dt,
