@@ -4,7 +4,10 @@
 //! Bounds (relative |a - b| / max(|b|, 1), as the command reports them):
 //! - f and A_c, B_c against the generic f64 code and run-time duals: rounding only. HyQ's `f_jac` is
 //!   traced through the inverse-dynamics route (RNEA, mass matrix, LTL solve) while the duals go
-//!   through ABA, so they agree to 1e-11 rather than bit for bit.
+//!   through ABA, so they agree to 1e-11 rather than bit for bit. The emitted code fuses
+//!   multiply-adds (on FMA CPUs) and multiplies by reciprocals instead of dividing, so even f is
+//!   not bit for bit the generic code: 1e-12 (HyQ measured 1.3e-13, its mass matrix's condition of
+//!   ~1e4 amplifying the last-bit differences).
 //! - against central differences (h = 1e-6 max(1, |z|)): the difference quotient's rounding error is
 //!   about cond(M) eps |f| / h. HyQ's light shanks give joint accelerations of 1e4-1e5 rad/s^2 and a
 //!   mass matrix conditioned around 1e4, so that error reaches 1e-4 relative there (measured: up to
@@ -38,7 +41,7 @@ fn assert_bounds(model: &str, samples: usize, dual: f64, fd: f64) {
     let v = check(model, samples);
     assert_eq!(v["model"], model);
     assert_eq!(v["samples"], samples);
-    assert!(err(&v, "f_vs_f64", "max_rel") <= 1e-14, "{v}");
+    assert!(err(&v, "f_vs_f64", "max_rel") <= 1e-12, "{v}");
     assert!(err(&v, "jac_vs_dual", "max_rel") <= dual, "{v}");
     assert!(err(&v, "jac_vs_fd", "max_rel") <= fd, "{v}");
     assert!(err(&v, "step_jac_vs_fd", "max_rel") <= fd, "{v}");

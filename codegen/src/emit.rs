@@ -14,7 +14,7 @@
 //! while the workspace stays limited to the values that actually cross a cut.
 
 use crate::derive::Layout;
-use crate::trace::{Binary, Graph, Node, Operand, Unary};
+use crate::trace::{Binary, Graph, Node, NodeId, Operand, Unary};
 use proc_macro2::{Ident, Literal, TokenStream};
 use quote::{format_ident, quote};
 use std::str::FromStr;
@@ -42,6 +42,8 @@ impl Block {
 pub struct FunctionStats {
     /// `let` statements (one per operation).
     pub statements: usize,
+    /// Of those, multiply-adds (`a * b + c` in one statement, fused on CPUs with FMA).
+    pub fused: usize,
     /// Pieces it was split into (1 when not split).
     pub pieces: usize,
     /// Size of the workspace carrying values between pieces (slots are reused once their last reader
@@ -81,6 +83,16 @@ pub(crate) fn float(c: f64) -> TokenStream {
     }
 }
 
+/// [`float`] without the parentheses around a negative value, for function arguments.
+fn float_arg(c: f64) -> TokenStream {
+    if c.is_finite() && c.is_sign_negative() {
+        let m = float(-c);
+        quote!(-#m)
+    } else {
+        float(c)
+    }
+}
+
 /// Which parameters a piece reads or writes.
 #[derive(Default, Clone, Copy)]
 struct Uses {
@@ -111,10 +123,218 @@ fn block_slot(b: Block) -> usize {
     }
 }
 
+/// How one statement computes its node. Negations are folded into the operation that reads them
+/// where that is exact (`a + -b` is `a - b`, `-a * b + c` is `c - a * b`, `-a * 2` is `a * -2`), and
+/// an add or subtract with a product operand becomes a multiply-add. Every rewrite depends only on the
+/// node and its operands, never on how often a value is read elsewhere: a subexpression is then
+/// emitted alike in every graph it occurs in, so `f` and the f inside `f_jac` (one plain `eval`
+/// pass in both traces) stay bit for bit equal, as do split and unsplit code.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Form {
+    /// The node's own operation on its own operands.
+    Node,
+    /// `a op b`; a negation flag only ever applies to a constant (folded into the literal).
+    Bin {
+        op: Binary,
+        a: NodeId,
+        b: NodeId,
+        neg_a: bool,
+        neg_b: bool,
+    },
+    /// `±(a * b) ± c` as one multiply-add (`neg_ab`: the product is subtracted, `neg_c`: the
+    /// addend).
+    MulAdd {
+        a: NodeId,
+        b: NodeId,
+        c: NodeId,
+        neg_ab: bool,
+        neg_c: bool,
+    },
+}
+
+impl Form {
+    /// The nodes the statement reads.
+    fn reads(self, node: &Node) -> Vec<NodeId> {
+        match self {
+            Form::Node => node.operands().collect(),
+            Form::Bin { a, b, .. } => vec![a, b],
+            Form::MulAdd { a, b, c, .. } => vec![a, b, c],
+        }
+    }
+}
+
+/// A hash of each node's expression tree, independent of node numbering and of the operand order of
+/// commutative operations: equal expressions in two graphs get equal shapes. (Its own mixing
+/// function rather than std's hasher, whose algorithm may change between Rust releases: the emitted
+/// code must not.)
+fn shapes(nodes: &[Node]) -> Vec<u64> {
+    fn mix(h: u64, v: u64) -> u64 {
+        let x = (h ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        (x ^ (x >> 31)).wrapping_mul(0xBF58_476D_1CE4_E5B9) ^ (x >> 29)
+    }
+    let mut s: Vec<u64> = Vec::with_capacity(nodes.len());
+    for n in nodes {
+        let h = match *n {
+            Node::Input(i) => mix(1, u64::from(i)),
+            Node::Const(bits) => mix(2, bits),
+            Node::Unary(op, a) => mix(mix(3, op as u64), s[a as usize]),
+            Node::Binary(op, a, b) => {
+                let (sa, sb) = (s[a as usize], s[b as usize]);
+                let (sa, sb) = if matches!(op, Binary::Add | Binary::Mul) && sb < sa {
+                    (sb, sa)
+                } else {
+                    (sa, sb)
+                };
+                mix(mix(mix(4, op as u64), sa), sb)
+            }
+            Node::Powi(a, e) => mix(mix(5, e as u64), s[a as usize]),
+            Node::Powf(a, e) => mix(mix(6, e), s[a as usize]),
+            Node::Log(a, e) => mix(mix(7, e), s[a as usize]),
+        };
+        s.push(h);
+    }
+    s
+}
+
+/// The [`Form`] of every node, and which operations must be emitted: those the outputs reach through
+/// the forms' reads (a product read only by multiply-adds, or a negation only by operations that
+/// absorbed it, is not).
+fn forms(nodes: &[Node], outputs: &[Operand]) -> (Vec<Form>, Vec<bool>) {
+    let strip = |id: NodeId| match nodes[id as usize] {
+        Node::Unary(Unary::Neg, y) => (y, true),
+        _ => (id, false),
+    };
+    let is_const = |id: NodeId| matches!(nodes[id as usize], Node::Const(_));
+    let product = |id: NodeId| match nodes[id as usize] {
+        Node::Binary(Binary::Mul, a, b) => Some((a, b)),
+        _ => None,
+    };
+    let shape = shapes(nodes);
+    let form = |n: &Node| -> Form {
+        match *n {
+            Node::Binary(op @ (Binary::Add | Binary::Sub), p, q) => {
+                let ((pp, sp), (qq, sq)) = (strip(p), strip(q));
+                let sq = sq != (op == Binary::Sub);
+                // An operand that is a product (after its negation) becomes the product; of two, the
+                // one of smaller shape, not the first: hash-consing orders operands by node number,
+                // which differs between graphs.
+                let mut pair = [(pp, sp, qq, sq), (qq, sq, pp, sp)];
+                if shape[qq as usize] < shape[pp as usize] {
+                    pair.swap(0, 1);
+                }
+                let fused = pair
+                    .into_iter()
+                    .find_map(|(m, sm, c, sc)| product(m).map(|ab| (ab, sm, c, sc)));
+                if let Some(((a, b), sm, c, sc)) = fused {
+                    let ((a, sa), (b, sb)) = (strip(a), strip(b));
+                    return Form::MulAdd {
+                        a,
+                        b,
+                        c,
+                        neg_ab: sm != (sa != sb),
+                        neg_c: sc,
+                    };
+                }
+                let bin = |op, a, b| Form::Bin {
+                    op,
+                    a,
+                    b,
+                    neg_a: false,
+                    neg_b: false,
+                };
+                match (sp, sq) {
+                    (false, false) => bin(Binary::Add, pp, qq),
+                    (false, true) => bin(Binary::Sub, pp, qq),
+                    (true, false) => bin(Binary::Sub, qq, pp),
+                    // -p - q: one negation stays.
+                    (true, true) => bin(Binary::Sub, p, qq),
+                }
+            }
+            Node::Binary(Binary::Mul, p, q) => {
+                let ((pp, sp), (qq, sq)) = (strip(p), strip(q));
+                match (sp, sq) {
+                    (false, false) => Form::Node,
+                    (true, true) => Form::Bin {
+                        op: Binary::Mul,
+                        a: pp,
+                        b: qq,
+                        neg_a: false,
+                        neg_b: false,
+                    },
+                    // One negation moves into a constant factor.
+                    _ if is_const(pp) || is_const(qq) => Form::Bin {
+                        op: Binary::Mul,
+                        a: pp,
+                        b: qq,
+                        neg_a: is_const(pp) && sp != sq,
+                        neg_b: !is_const(pp) && sp != sq,
+                    },
+                    _ => Form::Node,
+                }
+            }
+            _ => Form::Node,
+        }
+    };
+    let forms: Vec<Form> = nodes.iter().map(form).collect();
+    let mut needed = vec![false; nodes.len()];
+    for o in outputs {
+        if let Operand::Node(id) = o {
+            needed[*id as usize] = true;
+        }
+    }
+    for i in (0..nodes.len()).rev() {
+        if needed[i] && nodes[i].is_op() {
+            for r in forms[i].reads(&nodes[i]) {
+                needed[r as usize] = true;
+            }
+        }
+    }
+    (forms, needed)
+}
+
+/// The attributes of an instance compiled for fused multiply-add: AVX2 and FMA (`mul_add` is then one
+/// `vfmadd` and every operation has the three-operand VEX form), x86-64 only.
+fn fma_attrs() -> TokenStream {
+    quote! {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+    }
+}
+
+/// File-level helpers that [`function`]s with multiply-adds call; emit once per file when any
+/// function has [`FunctionStats::fused`] > 0.
+pub(crate) fn fma_support() -> TokenStream {
+    quote! {
+        /// a * b + c: one fused multiply-add in the instances compiled with FMA (`FMA = true`), a
+        /// separate multiply and add in the portable ones (without the `fma` target feature,
+        /// `f64::mul_add` is a slow library call).
+        #[inline(always)]
+        fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+            if FMA {
+                a.mul_add(b, c)
+            } else {
+                a * b + c
+            }
+        }
+
+        /// Whether this CPU runs the instances compiled with `avx2,fma` (std caches the detection).
+        #[cfg(target_arch = "x86_64")]
+        fn fma_available() -> bool {
+            std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        }
+    }
+}
+
 // Guards rather than float patterns: they state the IEEE comparison (-0.0 == 0.0) explicitly.
 #[allow(clippy::redundant_guards)]
 /// Emits `pub fn name(x, u, <blocks>)` computing the outputs of `graph`, which must be the outputs of
 /// `blocks` in [`Layout`] order (f, then A column-major, then B column-major).
+///
+/// When the graph has multiply-adds (see [`Form`]), the body is emitted once, generic over
+/// `const FMA: bool`, and instantiated twice: `name_plain` (separate multiply and add, any CPU) and,
+/// on x86-64, `name_fma` (compiled with `avx2,fma`); `name` picks one at run time. Every piece of a
+/// split function gets its own pair of instances, since a target feature does not reach into a
+/// function that is not inlined.
 pub(crate) fn function(
     name: &str,
     doc: &str,
@@ -125,19 +345,25 @@ pub(crate) fn function(
 ) -> (TokenStream, FunctionStats) {
     let nx = layout.nx;
     let split = split.max(1);
+    let graph = &graph.with_reciprocals();
     let nodes = graph.nodes();
-    // Ordinal of each operation node and the piece it belongs to.
+    let (forms, needed) = forms(nodes, graph.outputs());
+    let emitted = |i: usize| nodes[i].is_op() && needed[i];
+    // Ordinal of each emitted statement and the piece it belongs to.
     let mut ord = vec![usize::MAX; nodes.len()];
     let mut n_ops = 0;
-    for (i, n) in nodes.iter().enumerate() {
-        if n.is_op() {
+    let mut n_fused = 0;
+    for i in 0..nodes.len() {
+        if emitted(i) {
             ord[i] = n_ops;
             n_ops += 1;
+            n_fused += usize::from(matches!(forms[i], Form::MulAdd { .. }));
         }
     }
     let pieces = n_ops.div_ceil(split).max(1);
     let piece_of = |id: usize| ord[id] / split;
     let single = pieces == 1;
+    let generic = n_fused > 0;
 
     // Output targets: (lvalue, block) for each graph output.
     let mut targets = Vec::with_capacity(graph.outputs().len());
@@ -168,28 +394,18 @@ pub(crate) fn function(
     let mut n_slots = 0;
     if !single {
         let mut needs = vec![false; nodes.len()];
-        for (i, n) in nodes.iter().enumerate() {
-            if !n.is_op() {
-                continue;
-            }
-            for a in n.operands() {
+        let mut last_use = vec![0usize; nodes.len()];
+        for i in (0..nodes.len()).filter(|&i| emitted(i)) {
+            for a in forms[i].reads(&nodes[i]) {
                 let a = a as usize;
-                if nodes[a].is_op() && piece_of(a) != piece_of(i) {
+                if emitted(a) && piece_of(a) != piece_of(i) {
                     needs[a] = true;
+                    last_use[a] = last_use[a].max(piece_of(i));
                 }
             }
         }
         // A slot is busy from the piece that writes it to the last piece that reads it; after that it
         // is reused (smallest free slot first, so the assignment is deterministic).
-        let mut last_use = vec![0usize; nodes.len()];
-        for (i, n) in nodes.iter().enumerate() {
-            for a in n.operands() {
-                let a = a as usize;
-                if needs[a] {
-                    last_use[a] = last_use[a].max(piece_of(i));
-                }
-            }
-        }
         let mut free = std::collections::BTreeSet::new();
         let mut release: Vec<Vec<usize>> = vec![Vec::new(); pieces + 1];
         let mut released_through = 0;
@@ -240,6 +456,13 @@ pub(crate) fn function(
             entry_uses.out[block_slot(blk)] = true;
         }
     }
+    let ctx = Ctx {
+        nodes,
+        ord: &ord,
+        slot: &slot,
+        split,
+        layout,
+    };
     for (k, o) in graph.outputs().iter().enumerate() {
         let (lv, blk) = &targets[k];
         match *o {
@@ -251,16 +474,7 @@ pub(crate) fn function(
             }
             Operand::Node(id) if !nodes[id as usize].is_op() => {
                 let mut u = Uses::default();
-                let v = operand(
-                    nodes,
-                    id as usize,
-                    usize::MAX,
-                    &ord,
-                    &slot,
-                    split,
-                    layout,
-                    &mut u,
-                );
+                let v = ctx.operand(id as usize, usize::MAX, false, &mut u);
                 entry_stmts.push(quote!(#lv = #v;));
                 entry_uses.merge(u);
                 entry_uses.out[block_slot(*blk)] = true;
@@ -273,52 +487,74 @@ pub(crate) fn function(
     let mut piece_stmts: Vec<Vec<TokenStream>> = vec![Vec::new(); pieces];
     let mut piece_uses = vec![Uses::default(); pieces];
     for (i, n) in nodes.iter().enumerate() {
-        if !n.is_op() {
+        if !emitted(i) {
             continue;
         }
         let c = piece_of(i);
         let here = if single { usize::MAX } else { c };
         let uses = &mut piece_uses[c];
-        let arg = |a: u32, uses: &mut Uses| {
-            operand(nodes, a as usize, here, &ord, &slot, split, layout, uses)
-        };
-        let expr = match *n {
-            Node::Unary(Unary::Neg, a) => {
-                let a = arg(a, uses);
+        let is_const = |a: u32| matches!(nodes[a as usize], Node::Const(_));
+        let mut arg = |a: u32, neg: bool| ctx.operand(a as usize, here, neg, uses);
+        let expr = match (forms[i], *n) {
+            (
+                Form::MulAdd {
+                    a,
+                    b,
+                    c,
+                    neg_ab,
+                    neg_c,
+                },
+                _,
+            ) => {
+                // A subtracted product negates a constant factor if it has one (exact either way).
+                let neg_b = neg_ab && !is_const(a) && is_const(b);
+                // A function argument needs no parentheses around a negative literal (rustc warns).
+                let mut marg = |a: u32, neg: bool| match nodes[a as usize] {
+                    Node::Const(bits) => {
+                        let c = f64::from_bits(bits);
+                        float_arg(if neg { -c } else { c })
+                    }
+                    _ => arg(a, neg),
+                };
+                let (a, b, c) = (marg(a, neg_ab && !neg_b), marg(b, neg_b), marg(c, neg_c));
+                quote!(madd::<FMA>(#a, #b, #c))
+            }
+            (
+                Form::Bin {
+                    op,
+                    a,
+                    b,
+                    neg_a,
+                    neg_b,
+                },
+                _,
+            ) => binary(op, arg(a, neg_a), arg(b, neg_b)),
+            (Form::Node, Node::Unary(Unary::Neg, a)) => {
+                let a = arg(a, false);
                 quote!(-#a)
             }
-            Node::Unary(op, a) => {
-                let a = arg(a, uses);
+            (Form::Node, Node::Unary(op, a)) => {
+                let a = arg(a, false);
                 let m = format_ident!("{}", op.method().unwrap_or("neg"));
                 quote!(#a.#m())
             }
-            Node::Binary(op, a, b) => {
-                let (a, b) = (arg(a, uses), arg(b, uses));
-                match op {
-                    Binary::Add => quote!(#a + #b),
-                    Binary::Sub => quote!(#a - #b),
-                    Binary::Mul => quote!(#a * #b),
-                    Binary::Div => quote!(#a / #b),
-                    Binary::Rem => quote!(#a % #b),
-                    Binary::Atan2 => quote!(#a.atan2(#b)),
-                }
-            }
-            Node::Powi(a, e) => {
-                let a = arg(a, uses);
+            (Form::Node, Node::Binary(op, a, b)) => binary(op, arg(a, false), arg(b, false)),
+            (Form::Node, Node::Powi(a, e)) => {
+                let a = arg(a, false);
                 let e = Literal::i32_unsuffixed(e);
                 quote!(#a.powi(#e))
             }
-            Node::Powf(a, e) => {
-                let a = arg(a, uses);
+            (Form::Node, Node::Powf(a, e)) => {
+                let a = arg(a, false);
                 let e = float(f64::from_bits(e));
                 quote!(#a.powf(#e))
             }
-            Node::Log(a, base) => {
-                let a = arg(a, uses);
+            (Form::Node, Node::Log(a, base)) => {
+                let a = arg(a, false);
                 let base = float(f64::from_bits(base));
                 quote!(#a.log(#base))
             }
-            Node::Input(_) | Node::Const(_) => continue,
+            (Form::Node, Node::Input(_) | Node::Const(_)) => continue,
         };
         let v = format_ident!("v{}", ord[i]);
         let stmts = &mut piece_stmts[c];
@@ -343,55 +579,91 @@ pub(crate) fn function(
         Block::A => quote!([[f64; #nxl]; #nxl]),
         Block::B => quote!([[f64; #nxl]; #nul]),
     };
+    let lints = quote!(#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]);
     let fname = format_ident!("{}", name);
+    let plain_name = format_ident!("{}_plain", name);
+    let fma_name = format_ident!("{}_fma", name);
+    let fma = fma_attrs();
     let mut items = Vec::new();
     let mut all = entry_uses;
-    let mut entry_body = entry_stmts;
+    // Entry bodies: the portable one and, for generic code, the FMA one (they differ in the pieces
+    // they call).
+    let mut entry_plain = entry_stmts.clone();
+    let mut entry_fma = entry_stmts;
     if single {
         all.merge(piece_uses[0]);
-        entry_body.extend(piece_stmts.into_iter().flatten());
+        entry_plain.extend(piece_stmts.into_iter().flatten());
     } else {
         if n_slots > 0 {
-            entry_body.push(quote!(let mut w = [0.0f64; #nwl];));
+            let ws = quote!(let mut w = [0.0f64; #nwl];);
+            entry_plain.push(ws.clone());
+            entry_fma.push(ws);
         }
         for (c, (stmts, uses)) in piece_stmts.into_iter().zip(&piece_uses).enumerate() {
             all.merge(*uses);
             let pname = format_ident!("{}_part_{}", name, c);
             let mut params = Vec::new();
             let mut args = Vec::new();
+            let mut pass = Vec::new();
+            let mut param = |p: TokenStream, a: TokenStream, n: &str| {
+                params.push(p);
+                args.push(a);
+                pass.push(format_ident!("{}", n));
+            };
             if uses.x {
-                params.push(quote!(x: &[f64; #nxl]));
-                args.push(quote!(x));
+                param(quote!(x: &[f64; #nxl]), quote!(x), "x");
             }
             if uses.u {
-                params.push(quote!(u: &[f64; #nul]));
-                args.push(quote!(u));
+                param(quote!(u: &[f64; #nul]), quote!(u), "u");
             }
             if uses.w_write {
-                params.push(quote!(w: &mut [f64; #nwl]));
-                args.push(quote!(&mut w));
+                param(quote!(w: &mut [f64; #nwl]), quote!(&mut w), "w");
             } else if uses.w_read {
-                params.push(quote!(w: &[f64; #nwl]));
-                args.push(quote!(&w));
+                param(quote!(w: &[f64; #nwl]), quote!(&w), "w");
             }
             for &blk in blocks {
                 if uses.out[block_slot(blk)] {
                     let p = blk.param();
                     let ty = out_ty(blk);
-                    params.push(quote!(#p: &mut #ty));
-                    args.push(quote!(#p));
+                    param(quote!(#p: &mut #ty), quote!(#p), &p.to_string());
                 }
             }
             let piece_doc = format!(" Piece {c} of `{name}` (statements in trace order).");
-            items.push(quote! {
-                #[doc = #piece_doc]
-                #[inline(never)]
-                #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
-                fn #pname(#(#params),*) {
-                    #(#stmts)*
-                }
-            });
-            entry_body.push(quote!(#pname(#(#args),*);));
+            if generic {
+                let (pp, pf) = (
+                    format_ident!("{}_plain", pname),
+                    format_ident!("{}_fma", pname),
+                );
+                items.push(quote! {
+                    #[doc = #piece_doc]
+                    #[inline(always)]
+                    #lints
+                    fn #pname<const FMA: bool>(#(#params),*) {
+                        #(#stmts)*
+                    }
+                    #[inline(never)]
+                    fn #pp(#(#params),*) {
+                        #pname::<false>(#(#pass),*)
+                    }
+                    #fma
+                    #[inline(never)]
+                    fn #pf(#(#params),*) {
+                        #pname::<true>(#(#pass),*)
+                    }
+                });
+                entry_plain.push(quote!(#pp(#(#args),*);));
+                entry_fma.push(quote!(#pf(#(#args),*);));
+            } else {
+                items.push(quote! {
+                    #[doc = #piece_doc]
+                    #[inline(never)]
+                    #lints
+                    fn #pname(#(#params),*) {
+                        #(#stmts)*
+                    }
+                });
+                entry_plain.push(quote!(#pname(#(#args),*);));
+            }
         }
     }
     let x_param = if all.x {
@@ -408,66 +680,145 @@ pub(crate) fn function(
         quote!(#x_param: &[f64; #nxl]),
         quote!(#u_param: &[f64; #nul]),
     ];
+    let mut outer = vec![quote!(x: &[f64; #nxl]), quote!(u: &[f64; #nul])];
+    let mut pass = vec![format_ident!("x"), format_ident!("u")];
     for &blk in blocks {
         let p = blk.param();
         let ty = out_ty(blk);
         params.push(quote!(#p: &mut #ty));
+        outer.push(quote!(#p: &mut #ty));
+        pass.push(p);
     }
-    items.insert(
-        0,
+    let entries = if !generic {
         quote! {
             #[doc = #doc]
-            #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+            #lints
             pub fn #fname(#(#params),*) {
-                #(#entry_body)*
+                #(#entry_plain)*
             }
-        },
-    );
+        }
+    } else {
+        let plain_doc = format!(
+            " `{name}` with separate multiplies and adds: what `{name}` runs on a CPU without FMA \
+             (results differ from the fused ones in the last bits)."
+        );
+        let fma_doc = format!(
+            " `{name}` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA \
+             (`fma_available()`)."
+        );
+        let (plain_body, fma_body) = if single {
+            // One generic body: the entry statements and the pieceless statements together.
+            let with = format_ident!("{}_with", name);
+            items.push(quote! {
+                #[doc = " The body of the instances, generic over fusing."]
+                #[inline(always)]
+                #lints
+                fn #with<const FMA: bool>(#(#params),*) {
+                    #(#entry_plain)*
+                }
+            });
+            (
+                quote!(#with::<false>(#(#pass),*)),
+                quote!(#with::<true>(#(#pass),*)),
+            )
+        } else {
+            (quote!(#(#entry_plain)*), quote!(#(#entry_fma)*))
+        };
+        // The instances take every parameter by its plain name when they only hand them on.
+        let inst = if single { &outer } else { &params };
+        quote! {
+            #[doc = #doc]
+            pub fn #fname(#(#outer),*) {
+                #[cfg(target_arch = "x86_64")]
+                if fma_available() {
+                    // SAFETY: `fma_available` confirmed that this CPU has every feature the FMA
+                    // instance is compiled with.
+                    return unsafe { #fma_name(#(#pass),*) };
+                }
+                #plain_name(#(#pass),*)
+            }
+            #[doc = #plain_doc]
+            #lints
+            pub fn #plain_name(#(#inst),*) {
+                #plain_body
+            }
+            #[doc = #fma_doc]
+            #fma
+            #lints
+            fn #fma_name(#(#inst),*) {
+                #fma_body
+            }
+        }
+    };
+    items.insert(0, entries);
     (
         quote!(#(#items)*),
         FunctionStats {
             statements: n_ops,
+            fused: n_fused,
             pieces,
             workspace: n_slots,
         },
     )
 }
 
-/// The expression reading node `id` from piece `here` (`usize::MAX`: the unsplit body or the entry).
-#[allow(clippy::too_many_arguments)]
-fn operand(
-    nodes: &[Node],
-    id: usize,
-    here: usize,
-    ord: &[usize],
-    slot: &[usize],
+/// `a op b` as an expression.
+fn binary(op: Binary, a: TokenStream, b: TokenStream) -> TokenStream {
+    match op {
+        Binary::Add => quote!(#a + #b),
+        Binary::Sub => quote!(#a - #b),
+        Binary::Mul => quote!(#a * #b),
+        Binary::Div => quote!(#a / #b),
+        Binary::Rem => quote!(#a % #b),
+        Binary::Atan2 => quote!(#a.atan2(#b)),
+    }
+}
+
+/// What reading a node from a piece needs to know.
+struct Ctx<'g> {
+    nodes: &'g [Node],
+    ord: &'g [usize],
+    slot: &'g [usize],
     split: usize,
     layout: Layout,
-    uses: &mut Uses,
-) -> TokenStream {
-    match nodes[id] {
-        Node::Input(i) => {
-            let i = i as usize;
-            if i < layout.nx {
-                uses.x = true;
-                let l = Literal::usize_unsuffixed(i);
-                quote!(x[#l])
-            } else {
-                uses.u = true;
-                let l = Literal::usize_unsuffixed(i - layout.nx);
-                quote!(u[#l])
+}
+
+impl Ctx<'_> {
+    /// The expression reading node `id` (negated if `neg`) from piece `here` (`usize::MAX`: the
+    /// unsplit body or the entry).
+    fn operand(&self, id: usize, here: usize, neg: bool, uses: &mut Uses) -> TokenStream {
+        let e = match self.nodes[id] {
+            Node::Input(i) => {
+                let i = i as usize;
+                if i < self.layout.nx {
+                    uses.x = true;
+                    let l = Literal::usize_unsuffixed(i);
+                    quote!(x[#l])
+                } else {
+                    uses.u = true;
+                    let l = Literal::usize_unsuffixed(i - self.layout.nx);
+                    quote!(u[#l])
+                }
             }
-        }
-        Node::Const(bits) => float(f64::from_bits(bits)),
-        _ => {
-            if here == usize::MAX || ord[id] / split == here {
-                let v = format_ident!("v{}", ord[id]);
-                quote!(#v)
-            } else {
-                uses.w_read = true;
-                let s = Literal::usize_unsuffixed(slot[id]);
-                quote!(w[#s])
+            Node::Const(bits) => {
+                let c = f64::from_bits(bits);
+                return float(if neg { -c } else { c });
             }
+            _ => {
+                if here == usize::MAX || self.ord[id] / self.split == here {
+                    let v = format_ident!("v{}", self.ord[id]);
+                    quote!(#v)
+                } else {
+                    uses.w_read = true;
+                    let s = Literal::usize_unsuffixed(self.slot[id]);
+                    quote!(w[#s])
+                }
+            }
+        };
+        if neg {
+            quote!(-#e)
+        } else {
+            e
         }
     }
 }

@@ -230,10 +230,10 @@ fn large_graphs_are_split_into_pieces_that_carry_values_through_a_workspace() {
     };
     let g = Builder::new().model(m).split(50).render().unwrap();
     let r = &g[0].report;
-    assert_eq!(r.pieces, r.ops_f_jac.div_ceil(50));
+    assert_eq!(r.pieces, r.statements_f_jac.div_ceil(50));
     assert!(r.workspace > 0);
     assert!(g[0].contents.contains("#[inline(never)]"));
-    assert!(g[0].contents.contains("fn f_jac_part_1("));
+    assert!(g[0].contents.contains("fn f_jac_part_1<const FMA: bool>("));
     let unsplit = Builder::new()
         .model(Synthetic {
             nx: 4,

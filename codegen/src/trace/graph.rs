@@ -315,6 +315,49 @@ impl Graph {
         }
     }
 
+    /// The same computation with every division by a non-constant `d` turned into a product with
+    /// `d.recip()`, one reciprocal per divisor: a division takes several times the throughput of a
+    /// multiplication, and a factored mass matrix divides every right-hand side by the same diagonal
+    /// (HyQ's `f_jac`: about 1,400 divisions by 18 pivots). `a * d.recip()` may differ from `a / d` in
+    /// the last bit. The rule is applied to every division alike (by a constant too: its reciprocal
+    /// is a literal), so a subexpression gives the same bits in every graph it occurs in.
+    pub fn with_reciprocals(&self) -> Graph {
+        let mut r = Recorder::new(self.n_inputs, true, 0);
+        let mut new_id = vec![NodeId::MAX; self.nodes.len()];
+        for (idx, node) in self.nodes.iter().enumerate() {
+            new_id[idx] = match *node {
+                Node::Input(i) => r.inputs[i as usize],
+                Node::Binary(Binary::Div, a, d) => {
+                    let inv = match self.nodes[d as usize] {
+                        Node::Const(bits) => r.constant(f64::from_bits(bits).recip()),
+                        _ => r.push(Node::Unary(Unary::Recip, new_id[d as usize])),
+                    };
+                    if self.nodes[a as usize] == Node::Const(1f64.to_bits()) {
+                        inv
+                    } else {
+                        r.push(Node::Binary(Binary::Mul, new_id[a as usize], inv))
+                    }
+                }
+                n => r.push(n.with_operands(|a| new_id[a as usize])),
+            };
+        }
+        let outputs = self
+            .outputs
+            .iter()
+            .map(|o| match *o {
+                Operand::Node(id) => Operand::Node(new_id[id as usize]),
+                c => c,
+            })
+            .collect();
+        Graph {
+            nodes: r.nodes,
+            n_inputs: self.n_inputs,
+            outputs,
+            recorded_ops: self.recorded_ops,
+            frozen_comparisons: self.frozen_comparisons,
+        }
+    }
+
     /// How many times each node is read (by other nodes and by outputs).
     pub fn use_counts(&self) -> Vec<u32> {
         let mut uses = vec![0u32; self.nodes.len()];

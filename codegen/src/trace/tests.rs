@@ -134,3 +134,37 @@ fn a_tracer_from_another_threads_trace_is_foreign() {
     let here = trace(&[1.0], true, |v| vec![v[0] + other]);
     assert_eq!(here, Err(TraceError::ForeignTracer));
 }
+
+#[test]
+fn divisions_become_products_with_one_reciprocal_per_divisor() {
+    let g = trace(&[2.0, 3.0, 5.0], true, |v| {
+        let (x, y, d) = (v[0], v[1], v[2]);
+        vec![x / d, y / d, Tracer::constant(1.0) / d, x / 4.0, y / 3.0]
+    })
+    .unwrap();
+    let r = g.with_reciprocals();
+    let ops = op_nodes(&r);
+    // One reciprocal of d (shared by the three divisions by d), then products only.
+    assert!(
+        ops.iter()
+            .all(|n| !matches!(n, Node::Binary(Binary::Div, ..))),
+        "{ops:?}"
+    );
+    assert_eq!(
+        ops.iter()
+            .filter(|n| matches!(n, Node::Unary(Unary::Recip, _)))
+            .count(),
+        1
+    );
+    // x/d, y/d, x/4, y/3 are products; 1/d is the reciprocal itself.
+    assert_eq!(ops.len(), 5, "{ops:?}");
+    for p in [[2.0, 3.0, 5.0], [-1.5, 7.0, 0.3], [1e-3, -2e5, -11.0]] {
+        let (a, b) = (g.eval(&p).unwrap(), r.eval(&p).unwrap());
+        for (u, v) in a.iter().zip(&b) {
+            // a * (1/d) rounds twice: within two units in the last place of a / d.
+            assert!((u - v).abs() <= 2.0 * f64::EPSILON * u.abs(), "{u} vs {v}");
+        }
+        // Division by 4 is exact either way.
+        assert_eq!(a[3], b[3]);
+    }
+}
