@@ -1,15 +1,16 @@
 //! Fig. 6: the asymptotic contraction rate as a function of the number of shooting intervals M for
 //! GNMS(M) and iLQR-GNMS(M), on the tracking problem of [`super::fig5`] (same window, perturbations,
-//! full steps and rate estimate), with both sensitivity settings. A rate is `null` where the variant is
-//! unstable (diverged or not at round-off after the iteration limit in at least half the samples).
+//! full steps and rate estimate), with every sensitivity setting of [`fig5::SETTINGS`]. A rate is
+//! `null` where the variant is unstable (diverged or not settled after the iteration limit in at
+//! least half the samples).
 
 use std::io::Write;
 
-use gnms_solver::{ContinuousModel, Sensitivity, Variant};
+use gnms_solver::{ContinuousModel, Variant};
 use serde::Serialize;
 
 use super::common::{plot_panels, write_json, Line, Panel, PaperResult};
-use super::fig5::{self, Reference, Stat, TrackingOptions};
+use super::fig5::{self, AlgorithmStats, Reference, Stat, TrackingOptions};
 use super::trot::{NU, NX};
 use gnms_codegen::rbd::Robot;
 
@@ -17,18 +18,37 @@ use gnms_codegen::rbd::Robot;
 /// shooting / iLQR).
 pub const INTERVALS: [usize; 10] = [1, 2, 5, 10, 20, 25, 50, 100, 200, 400];
 
-/// One row of summary.json.
+/// GNMS(M) and iLQR-GNMS(M) at one M under one sensitivity setting.
+#[derive(Debug, Clone, Serialize)]
+pub struct SettingRow {
+    pub gnms_m: Option<Stat>,
+    pub ilqr_gnms_m: Option<Stat>,
+    pub gnms_m_unstable: usize,
+    pub ilqr_gnms_m_unstable: usize,
+}
+
+impl SettingRow {
+    fn new(gnms_m: &AlgorithmStats, ilqr_gnms_m: &AlgorithmStats) -> Self {
+        Self {
+            gnms_m: gnms_m.rate,
+            ilqr_gnms_m: ilqr_gnms_m.rate,
+            gnms_m_unstable: gnms_m.unstable_samples,
+            ilqr_gnms_m_unstable: ilqr_gnms_m.unstable_samples,
+        }
+    }
+}
+
+/// One row of summary.json: the issue's `M`, `gnms_m`, `ilqr_gnms_m` (mean rates, exact
+/// sensitivities), then every setting with standard deviations and unstable counts (extra fields).
 #[derive(Debug, Clone, Serialize)]
 #[allow(non_snake_case)]
 pub struct RateRow {
     pub M: usize,
     pub gnms_m: Option<f64>,
     pub ilqr_gnms_m: Option<f64>,
-    /// The same with standard deviations, and the forward-Euler sensitivity setting (extra fields).
-    pub gnms_m_stat: Option<Stat>,
-    pub ilqr_gnms_m_stat: Option<Stat>,
-    pub euler_approx_gnms_m: Option<f64>,
-    pub euler_approx_ilqr_gnms_m: Option<f64>,
+    pub exact: SettingRow,
+    pub euler_approx: SettingRow,
+    pub backward_euler: SettingRow,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -39,6 +59,9 @@ pub struct Fig6Summary {
     pub seed: u64,
     pub stages: usize,
     pub dt: f64,
+    pub threads: usize,
+    /// Wall time of each setting's samples: exact, euler_approx, backward_euler.
+    pub seconds: [f64; 3],
 }
 
 /// Runs Fig. 6; `reference` is the optimised trot (optimised here when `None`).
@@ -65,14 +88,11 @@ pub fn run<M: ContinuousModel<NX, NU> + Clone + Send>(
         .iter()
         .flat_map(|&m| [Variant::gnms_m(m), Variant::ilqr_gnms(m)])
         .collect();
-    let mut stats = Vec::new();
-    for (sens, tag) in [
-        (Sensitivity::Exact, "exact"),
-        (Sensitivity::ForwardEulerApprox, "euler_approx"),
-    ] {
+    let mut runs = Vec::new();
+    for (sens, tag) in fig5::SETTINGS {
         let (p, g) =
             fig5::tracking_problem(model.clone(), reference, opts.trot, opts.stages, sens)?;
-        stats.push(fig5::sample_rates(
+        runs.push(fig5::sample_rates(
             &p,
             &g,
             &variants,
@@ -80,18 +100,21 @@ pub fn run<M: ContinuousModel<NX, NU> + Clone + Send>(
             &format!("fig6 {tag}"),
         )?);
     }
-    let rate = |s: usize, k: usize| stats[s][k].rate;
+    let row =
+        |s: usize, i: usize| SettingRow::new(&runs[s].stats[2 * i], &runs[s].stats[2 * i + 1]);
     let rows: Vec<RateRow> = ms
         .iter()
         .enumerate()
-        .map(|(i, &m)| RateRow {
-            M: m,
-            gnms_m: rate(0, 2 * i).map(|s| s.mean),
-            ilqr_gnms_m: rate(0, 2 * i + 1).map(|s| s.mean),
-            gnms_m_stat: rate(0, 2 * i),
-            ilqr_gnms_m_stat: rate(0, 2 * i + 1),
-            euler_approx_gnms_m: rate(1, 2 * i).map(|s| s.mean),
-            euler_approx_ilqr_gnms_m: rate(1, 2 * i + 1).map(|s| s.mean),
+        .map(|(i, &m)| {
+            let exact = row(0, i);
+            RateRow {
+                M: m,
+                gnms_m: exact.gnms_m.map(|s| s.mean),
+                ilqr_gnms_m: exact.ilqr_gnms_m.map(|s| s.mean),
+                exact,
+                euler_approx: row(1, i),
+                backward_euler: row(2, i),
+            }
         })
         .collect();
     let summary = Fig6Summary {
@@ -101,13 +124,15 @@ pub fn run<M: ContinuousModel<NX, NU> + Clone + Send>(
         seed: opts.seed,
         stages: opts.stages,
         dt: opts.trot.dt,
+        threads: opts.threads,
+        seconds: [runs[0].seconds, runs[1].seconds, runs[2].seconds],
     };
-    let series = |f: &dyn Fn(&RateRow) -> Option<f64>, label: &str, dashed: bool| Line {
+    let series = |f: &dyn Fn(&RateRow) -> Option<Stat>, label: &str, dashed: bool| Line {
         label: label.into(),
         points: summary
             .rates
             .iter()
-            .filter_map(|r| f(r).map(|c| (r.M as f64, c)))
+            .filter_map(|r| f(r).map(|c| (r.M as f64, c.mean)))
             .collect(),
         bars: Vec::new(),
         dashed,
@@ -116,20 +141,26 @@ pub fn run<M: ContinuousModel<NX, NU> + Clone + Send>(
         &opts.out.join("fig6.svg"),
         &[Panel {
             title: "contraction rate C vs M (missing points: unstable)".into(),
-            x_label: "M (log axis not used: values 1..N)".into(),
+            x_label: "M (linear axis, values 1..N)".into(),
             y_label: "C".into(),
             log_y: false,
             lines: vec![
-                series(&|r| r.gnms_m, "GNMS(M), exact", false),
-                series(&|r| r.ilqr_gnms_m, "iLQR-GNMS(M), exact", false),
+                series(&|r| r.exact.gnms_m, "GNMS(M), exact", false),
+                series(&|r| r.exact.ilqr_gnms_m, "iLQR-GNMS(M), exact", false),
+                series(&|r| r.euler_approx.gnms_m, "GNMS(M), forward Euler", true),
                 series(
-                    &|r| r.euler_approx_gnms_m,
-                    "GNMS(M), forward-Euler A, B",
+                    &|r| r.euler_approx.ilqr_gnms_m,
+                    "iLQR-GNMS(M), forward Euler",
                     true,
                 ),
                 series(
-                    &|r| r.euler_approx_ilqr_gnms_m,
-                    "iLQR-GNMS(M), forward-Euler A, B",
+                    &|r| r.backward_euler.gnms_m,
+                    "GNMS(M), backward Euler",
+                    true,
+                ),
+                series(
+                    &|r| r.backward_euler.ilqr_gnms_m,
+                    "iLQR-GNMS(M), backward Euler",
                     true,
                 ),
             ],
@@ -140,28 +171,55 @@ pub fn run<M: ContinuousModel<NX, NU> + Clone + Send>(
     Ok(summary)
 }
 
-/// Prints the table of Fig. 6.
+/// Prints the table of Fig. 6: mean rates per setting, with the unstable count in brackets where
+/// any sample was unstable.
 pub fn print_table(w: &mut dyn Write, s: &Fig6Summary) -> std::io::Result<()> {
-    let f = |c: Option<f64>| c.map_or("unstable".to_string(), |c| format!("{c:.4}"));
+    let f = |c: Option<Stat>, unstable: usize| {
+        let c = c.map_or("unstable".to_string(), |c| format!("{:.4}", c.mean));
+        if unstable > 0 {
+            format!("{c} ({unstable})")
+        } else {
+            c
+        }
+    };
     writeln!(
         w,
-        "fig6: contraction rate vs M, N = {}, dt = {} s, {} samples",
-        s.stages, s.dt, s.samples
+        "fig6: contraction rate vs M, N = {}, dt = {} s, {} samples; (n): unstable samples; wall {:.1}/{:.1}/{:.1} s",
+        s.stages, s.dt, s.samples, s.seconds[0], s.seconds[1], s.seconds[2]
     )?;
     writeln!(
         w,
-        "{:>5} {:>12} {:>14} | {:>16} {:>18}",
-        "M", "GNMS(M)", "iLQR-GNMS(M)", "GNMS(M) euler", "iLQR-GNMS(M) euler"
+        "{:>5} | {:>14} {:>14} | {:>14} {:>14} | {:>14} {:>14}",
+        "M",
+        "GNMS(M)",
+        "iLQR-GNMS(M)",
+        "GNMS(M) fwd",
+        "iLQR-GNMS fwd",
+        "GNMS(M) bwd",
+        "iLQR-GNMS bwd"
+    )?;
+    writeln!(
+        w,
+        "{:>5} | {:>29} | {:>29} | {:>29}",
+        "", "exact", "euler_approx", "backward_euler"
     )?;
     for r in &s.rates {
         writeln!(
             w,
-            "{:>5} {:>12} {:>14} | {:>16} {:>18}",
+            "{:>5} | {:>14} {:>14} | {:>14} {:>14} | {:>14} {:>14}",
             r.M,
-            f(r.gnms_m),
-            f(r.ilqr_gnms_m),
-            f(r.euler_approx_gnms_m),
-            f(r.euler_approx_ilqr_gnms_m)
+            f(r.exact.gnms_m, r.exact.gnms_m_unstable),
+            f(r.exact.ilqr_gnms_m, r.exact.ilqr_gnms_m_unstable),
+            f(r.euler_approx.gnms_m, r.euler_approx.gnms_m_unstable),
+            f(
+                r.euler_approx.ilqr_gnms_m,
+                r.euler_approx.ilqr_gnms_m_unstable
+            ),
+            f(r.backward_euler.gnms_m, r.backward_euler.gnms_m_unstable),
+            f(
+                r.backward_euler.ilqr_gnms_m,
+                r.backward_euler.ilqr_gnms_m_unstable
+            ),
         )?;
     }
     Ok(())
