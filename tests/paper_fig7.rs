@@ -121,27 +121,33 @@ fn a_short_full_step_run_tracks_the_trot_without_falling() {
         Variant::gnms_m(5),
         Variant::ilqr_gnms(5),
     ]);
+    // Through the first swing of the (LF, RH) pair, [0.2, 0.4] s.
+    let config = Fig7Config {
+        duration: 0.44,
+        ..config
+    };
     assert_eq!(config.step, 1.0, "the paper's full step");
     assert_eq!(config.task, Fig7Task::Tracking);
     let setup = fig7::setup(&config).unwrap();
     let reference = setup.reference.clone().unwrap();
     let plant = PlantModel::with_trunk_mass_scale(1.0).unwrap();
-    // How far the reference's joints move from the stand in the simulated window.
-    let excursion = (0..75u64)
+    // How far the reference's joints move from the stand in the simulated window: it trots.
+    let excursion = (0..110u64)
         .flat_map(|j| {
             let q = reference.state(j).fixed_rows::<12>(6).into_owned();
             (0..12).map(move |i| (q[i] - setup.stand.x[6 + i]).abs())
         })
         .fold(0.0, f64::max);
+    assert!(excursion > 0.05, "reference excursion {excursion}");
     for &v in &config.algorithms {
         let r = fig7::run_one(&config, v, &setup, &plant, None).unwrap();
         assert!(!r.fell, "{v}: {:?}", r.stopped);
         assert_eq!(r.stopped, None, "{v}");
         assert!(r.cycles >= 3, "{v}: {} cycles", r.cycles);
         assert_eq!(r.cycle_ms.len(), r.cycles);
-        assert!((r.simulated_s - 0.3).abs() < 1e-9);
+        assert!((r.simulated_s - 0.44).abs() < 1e-9);
         // One trace row per 4 ms grid time.
-        assert_eq!(r.trace.len(), 75);
+        assert_eq!(r.trace.len(), 110);
         assert!(r.accumulated_cost.is_finite() && r.accumulated_cost > 0.0);
         // The joints follow the reference closely compared with how far it moves.
         let worst = r
