@@ -313,6 +313,7 @@ fn stage(c: &mut Criterion) {
     for (name, isa) in variants() {
         g.bench_function(BenchmarkId::new("kernels", name), |bn| {
             let mut sol = LqSolution::<NX, NU>::zeros(STAGES);
+            let mut work = Box::<kernels::StageWork<NX, NU>>::default();
             bn.iter_custom(|iters| {
                 per_stage(iters, STAGES, || {
                     sol.value_hess[STAGES] = p.terminal.hess_xx;
@@ -334,7 +335,8 @@ fn stage(c: &mut Criterion) {
                             ff: &mut sol.ff[n],
                             gain: &mut sol.gain[n],
                         };
-                        kernels::riccati_stage_with(isa, black_box(&inp), out).unwrap();
+                        kernels::riccati_stage_in_with(isa, &mut work, black_box(&inp), out)
+                            .unwrap();
                     }
                 })
             });

@@ -26,6 +26,8 @@ pub enum Accum {
     Set,
     /// C += product.
     Add,
+    /// C -= product.
+    Sub,
 }
 
 /// The instruction set a kernel call runs with.
@@ -105,41 +107,128 @@ impl<const N: usize, const K: usize> Right for Transposed<'_, N, K> {
     }
 }
 
-/// The register block: C[i0..i0+MR, j0..j0+NR] (+)= A[i0..i0+MR, :] * Bop[:, j0..j0+NR]. The MR x NR
-/// accumulators stay in registers for the whole K loop; per k it loads MR contiguous entries of one
-/// column of A (MR / width vector loads), broadcasts NR entries of B and issues MR * NR / width FMAs.
+/// The factors of a product C (+)= A Bop, or of a two-term product C (+)= A Bop - A2 Bop2 run in
+/// one pass over C (the Riccati S-update A'(S'A) - Zn Zn' without a second read and write of S).
+trait Terms<const M: usize> {
+    /// acc[jj][ii] += sum_k A(i0 + ii, k) Bop(k, j0 + jj) (- the second term).
+    fn accumulate<const MR: usize, const NR: usize, const FMA: bool>(
+        &self,
+        acc: &mut [[f64; MR]; NR],
+        i0: usize,
+        j0: usize,
+    );
+}
+
+/// A (M x K, column-major) and Bop.
+struct One<'a, const M: usize, const K: usize, R: Right>(&'a [[f64; M]; K], &'a R);
+/// A Bop - A2 Bop2.
+struct MinusSecond<'a, const M: usize, const K: usize, const K2: usize, R: Right, R2: Right>(
+    &'a [[f64; M]; K],
+    &'a R,
+    &'a [[f64; M]; K2],
+    &'a R2,
+);
+
+/// The K loop of a register block: per k, MR contiguous entries of column k of A (MR / width
+/// vector loads), NR broadcast entries of Bop, MR * NR / width FMAs (negated operand for `SUB`).
 #[inline(always)]
-fn block<
+fn accumulate_one<
     const M: usize,
     const K: usize,
-    const N: usize,
     const MR: usize,
     const NR: usize,
     const FMA: bool,
+    const SUB: bool,
 >(
     a: &[[f64; M]; K],
     b: &impl Right,
+    acc: &mut [[f64; MR]; NR],
+    i0: usize,
+    j0: usize,
+) {
+    for (p, col) in a.iter().enumerate() {
+        let col: &[f64; MR] = col[i0..i0 + MR].try_into().unwrap();
+        for (jj, accj) in acc.iter_mut().enumerate() {
+            let bv = if SUB {
+                -b.at(p, j0 + jj)
+            } else {
+                b.at(p, j0 + jj)
+            };
+            for ii in 0..MR {
+                accj[ii] = madd::<FMA>(accj[ii], col[ii], bv);
+            }
+        }
+    }
+}
+
+impl<const M: usize, const K: usize, R: Right> Terms<M> for One<'_, M, K, R> {
+    #[inline(always)]
+    fn accumulate<const MR: usize, const NR: usize, const FMA: bool>(
+        &self,
+        acc: &mut [[f64; MR]; NR],
+        i0: usize,
+        j0: usize,
+    ) {
+        accumulate_one::<M, K, MR, NR, FMA, false>(self.0, self.1, acc, i0, j0)
+    }
+}
+
+/// C0 + terms for a C0 of the size of C: C0's block is the accumulators' start, so that
+/// `Accum::Set` writes C0 + product without C0 being copied into C first.
+struct Plus<'a, const M: usize, const N: usize, T: Terms<M>>(&'a [[f64; M]; N], T);
+
+impl<const M: usize, const N: usize, T: Terms<M>> Terms<M> for Plus<'_, M, N, T> {
+    #[inline(always)]
+    fn accumulate<const MR: usize, const NR: usize, const FMA: bool>(
+        &self,
+        acc: &mut [[f64; MR]; NR],
+        i0: usize,
+        j0: usize,
+    ) {
+        for (jj, accj) in acc.iter_mut().enumerate() {
+            let c0: &[f64; MR] = self.0[j0 + jj][i0..i0 + MR].try_into().unwrap();
+            for ii in 0..MR {
+                accj[ii] += c0[ii];
+            }
+        }
+        self.1.accumulate::<MR, NR, FMA>(acc, i0, j0)
+    }
+}
+
+impl<const M: usize, const K: usize, const K2: usize, R: Right, R2: Right> Terms<M>
+    for MinusSecond<'_, M, K, K2, R, R2>
+{
+    #[inline(always)]
+    fn accumulate<const MR: usize, const NR: usize, const FMA: bool>(
+        &self,
+        acc: &mut [[f64; MR]; NR],
+        i0: usize,
+        j0: usize,
+    ) {
+        accumulate_one::<M, K, MR, NR, FMA, false>(self.0, self.1, acc, i0, j0);
+        accumulate_one::<M, K2, MR, NR, FMA, true>(self.2, self.3, acc, i0, j0);
+    }
+}
+
+/// The register block: C[i0..i0+MR, j0..j0+NR] (+)= the terms' product on that block. The MR x NR
+/// accumulators stay in registers for the whole K loop.
+#[inline(always)]
+fn block<const M: usize, const N: usize, const MR: usize, const NR: usize, const FMA: bool>(
+    t: &impl Terms<M>,
     c: &mut [[f64; M]; N],
     i0: usize,
     j0: usize,
     accum: Accum,
 ) {
     let mut acc = [[0.0f64; MR]; NR];
-    for (p, col) in a.iter().enumerate() {
-        let col: &[f64; MR] = col[i0..i0 + MR].try_into().unwrap();
-        for (jj, accj) in acc.iter_mut().enumerate() {
-            let bv = b.at(p, j0 + jj);
-            for ii in 0..MR {
-                accj[ii] = madd::<FMA>(accj[ii], col[ii], bv);
-            }
-        }
-    }
+    t.accumulate::<MR, NR, FMA>(&mut acc, i0, j0);
     for (jj, accj) in acc.iter().enumerate() {
         let out: &mut [f64; MR] = (&mut c[j0 + jj][i0..i0 + MR]).try_into().unwrap();
         for ii in 0..MR {
             out[ii] = match accum {
                 Accum::Set => accj[ii],
                 Accum::Add => out[ii] + accj[ii],
+                Accum::Sub => out[ii] - accj[ii],
             };
         }
     }
@@ -151,38 +240,36 @@ fn block<
 #[inline(always)]
 fn block_column<
     const M: usize,
-    const K: usize,
     const N: usize,
     const MR: usize,
     const NR: usize,
     const FMA: bool,
 >(
-    a: &[[f64; M]; K],
-    b: &impl Right,
+    t: &impl Terms<M>,
     c: &mut [[f64; M]; N],
     j0: usize,
-    rows: usize,
+    (first, rows): (usize, usize),
     accum: Accum,
 ) {
-    let mut i0 = 0;
+    let mut i0 = first;
     while i0 + MR <= rows {
-        block::<M, K, N, MR, NR, FMA>(a, b, c, i0, j0, accum);
+        block::<M, N, MR, NR, FMA>(t, c, i0, j0, accum);
         i0 += MR;
     }
     while i0 + 16 <= rows {
-        block::<M, K, N, 16, NR, FMA>(a, b, c, i0, j0, accum);
+        block::<M, N, 16, NR, FMA>(t, c, i0, j0, accum);
         i0 += 16;
     }
     if i0 + 8 <= rows {
-        block::<M, K, N, 8, NR, FMA>(a, b, c, i0, j0, accum);
+        block::<M, N, 8, NR, FMA>(t, c, i0, j0, accum);
         i0 += 8;
     }
     if i0 + 4 <= rows {
-        block::<M, K, N, 4, NR, FMA>(a, b, c, i0, j0, accum);
+        block::<M, N, 4, NR, FMA>(t, c, i0, j0, accum);
         i0 += 4;
     }
     while i0 < rows {
-        block::<M, K, N, 1, NR, FMA>(a, b, c, i0, j0, accum);
+        block::<M, N, 1, NR, FMA>(t, c, i0, j0, accum);
         i0 += 1;
     }
 }
@@ -193,36 +280,36 @@ fn block_column<
 #[inline(always)]
 fn product_blocked<
     const M: usize,
-    const K: usize,
     const N: usize,
     const MR: usize,
     const NR: usize,
     const FMA: bool,
 >(
-    a: &[[f64; M]; K],
-    b: &impl Right,
+    t: &impl Terms<M>,
     c: &mut [[f64; M]; N],
     accum: Accum,
     upper: bool,
+    ug: usize,
+    (first, end): (usize, usize),
 ) {
     let rows = |last_col: usize| {
         if upper {
-            M.min((last_col / MR + 1) * MR)
+            (first, end.min((last_col / ug + 1) * ug))
         } else {
-            M
+            (first, end)
         }
     };
     let mut j0 = 0;
     while j0 + NR <= N {
-        block_column::<M, K, N, MR, NR, FMA>(a, b, c, j0, rows(j0 + NR - 1), accum);
+        block_column::<M, N, MR, NR, FMA>(t, c, j0, rows(j0 + NR - 1), accum);
         j0 += NR;
     }
     if NR > 4 && j0 + 4 <= N {
-        block_column::<M, K, N, MR, 4, FMA>(a, b, c, j0, rows(j0 + 3), accum);
+        block_column::<M, N, MR, 4, FMA>(t, c, j0, rows(j0 + 3), accum);
         j0 += 4;
     }
     while j0 < N {
-        block_column::<M, K, N, MR, 1, FMA>(a, b, c, j0, rows(j0), accum);
+        block_column::<M, N, MR, 1, FMA>(t, c, j0, rows(j0), accum);
         j0 += 1;
     }
 }
@@ -231,10 +318,13 @@ fn product_blocked<
 /// conditions are constants after monomorphisation, so only the chosen branch is kept.
 ///
 /// - AVX-512 (W = 8, 32 registers): 24 x 4 (12 accumulators, 3 loads and 4 broadcasts per 12
-///   FMAs); 12 x 8 (zmm + ymm per column, 16 accumulators) for 12-row multiples and for symmetric
-///   products, whose 12-row panels leave 6 of 9 blocks at 36 x 36. Blocks with more than about 100
-///   accumulator entries (36 x 4, 12 x 12) are not fully unrolled by LLVM and fall back to scalar
-///   code in memory, so the blocks stay at 96 entries.
+///   full-width FMAs) wherever rows come in 24s. Row counts that leave 12 (36 = 24 + 12) run
+///   their last 12 rows in 12 x 8 blocks (zmm + ymm per column, 16 accumulators): as 12 x 8
+///   throughout, a 36 x 36 x 36 product took 1.74 us, split 1.42 us (back to back, one process).
+///   Symmetric products use 24 x 4 with the triangle rounded to whole zmm rows (8), which measured
+///   faster than 12 x 8 blocks on a 4-row rounding. Blocks with more than about 100 accumulator
+///   entries (36 x 4, 12 x 12) are not fully unrolled by LLVM and fall back to scalar code in
+///   memory, so the blocks stay at 96 entries.
 /// - AVX2 (W = 4, 16 registers): 12 x 4 (12 accumulators, 3 loads, 4 broadcasts per 12 FMAs).
 /// - Baseline SSE2 (W = 2, 16 registers): 4 x 4.
 #[inline(always)]
@@ -245,16 +335,84 @@ fn product<const M: usize, const K: usize, const N: usize, const W: usize, const
     accum: Accum,
     upper: bool,
 ) {
+    product_t::<M, N, W, FMA>(&One(a, b), c, accum, upper)
+}
+
+/// [`product`] on any terms.
+#[inline(always)]
+fn product_t<const M: usize, const N: usize, const W: usize, const FMA: bool>(
+    t: &impl Terms<M>,
+    c: &mut [[f64; M]; N],
+    accum: Accum,
+    upper: bool,
+) {
+    let all = (0, M);
     if W >= 8 {
-        if M % 24 != 0 && (M % 12 == 0 || upper) {
-            product_blocked::<M, K, N, 12, 8, FMA>(a, b, c, accum, upper)
+        if M > 24 && M % 24 != 0 && !upper {
+            let split = M / 24 * 24;
+            product_blocked::<M, N, 24, 4, FMA>(t, c, accum, false, 8, (0, split));
+            product_blocked::<M, N, 12, 8, FMA>(t, c, accum, false, 4, (split, M));
+        } else if M < 24 && M % 12 == 0 {
+            product_blocked::<M, N, 12, 8, FMA>(t, c, accum, upper, 4, all)
         } else {
-            product_blocked::<M, K, N, 24, 4, FMA>(a, b, c, accum, upper)
+            product_blocked::<M, N, 24, 4, FMA>(t, c, accum, upper, 8, all)
         }
     } else if W >= 4 {
-        product_blocked::<M, K, N, 12, 4, FMA>(a, b, c, accum, upper)
+        product_blocked::<M, N, 12, 4, FMA>(t, c, accum, upper, 4, all)
     } else {
-        product_blocked::<M, K, N, 4, 4, FMA>(a, b, c, accum, upper)
+        product_blocked::<M, N, 4, 4, FMA>(t, c, accum, upper, 4, all)
+    }
+}
+
+/// The temporaries of one Riccati stage (about 38 kB at NX = 36, NU = 12). A sweep keeps one for
+/// all its stages ([`riccati_stage_in`]): zeroing it per stage took about 5% of the stage, and as
+/// separate `Line`s on the stack each temporary was zeroed and then copied into its slot. Every
+/// stage overwrites every entry it reads, so what a previous stage left in it does not matter.
+pub struct StageWork<const NX: usize, const NU: usize> {
+    at: Line<[[f64; NX]; NX]>,
+    pa: Line<[[f64; NX]; NX]>,
+    bt: Line<[[f64; NU]; NX]>,
+    pb: Line<[[f64; NX]; NU]>,
+    gt: Line<[[f64; NX]; NU]>,
+    zn: Line<[[f64; NX]; NU]>,
+    lt: Line<[[f64; NX]; NU]>,
+    hb: Line<[[f64; NU]; NU]>,
+    hm: Line<[[f64; NU]; NU]>,
+    chol: Line<[[f64; NU]; NU]>,
+}
+
+impl<const NX: usize, const NU: usize> Default for StageWork<NX, NU> {
+    fn default() -> Self {
+        Self::ZERO
+    }
+}
+
+impl<const NX: usize, const NU: usize> StageWork<NX, NU> {
+    const ZERO: Self = StageWork {
+        at: Line([[0.0; NX]; NX]),
+        pa: Line([[0.0; NX]; NX]),
+        bt: Line([[0.0; NU]; NX]),
+        pb: Line([[0.0; NX]; NU]),
+        gt: Line([[0.0; NX]; NU]),
+        zn: Line([[0.0; NX]; NU]),
+        lt: Line([[0.0; NX]; NU]),
+        hb: Line([[0.0; NU]; NU]),
+        hm: Line([[0.0; NU]; NU]),
+        chol: Line([[0.0; NU]; NU]),
+    };
+}
+
+/// S = C + sym(Q) - Q on the upper triangle, mirrored: for C = Q + M with M's upper triangle
+/// computed, this is sym(Q) + M as a symmetric matrix, in one pass over the strided entries.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn sym_mirror_upper<const N: usize>(c: &mut [[f64; N]; N], q: &[[f64; N]; N]) {
+    for j in 0..N {
+        for i in 0..j {
+            let v = c[j][i] + 0.5 * (q[i][j] - q[j][i]);
+            c[j][i] = v;
+            c[i][j] = v;
+        }
     }
 }
 
@@ -269,7 +427,8 @@ fn mirror_upper<const N: usize>(c: &mut [[f64; N]; N]) {
     }
 }
 
-/// out = m^T.
+/// out = m^T. Element by element: with AVX-512, LLVM turns the strided side into gathers, and
+/// tiles of 4 x 4 written for shuffles measured slower still (36 x 36 plus 36 x 12 in 0.25 us).
 #[inline(always)]
 fn transpose_into<const R: usize, const C: usize>(m: &[[f64; R]; C], out: &mut [[f64; C]; R]) {
     for (j, col) in m.iter().enumerate() {
@@ -290,9 +449,11 @@ fn gemv<const M: usize, const N: usize, const FMA: bool>(
     if accum == Accum::Set {
         *y = [0.0; M];
     }
+    let sign = if accum == Accum::Sub { -1.0 } else { 1.0 };
     for (col, xv) in a.iter().zip(x) {
+        let xv = sign * *xv;
         for i in 0..M {
-            y[i] = madd::<FMA>(y[i], col[i], *xv);
+            y[i] = madd::<FMA>(y[i], col[i], xv);
         }
     }
 }
@@ -368,23 +529,47 @@ fn cholesky_lower<const N: usize, const FMA: bool>(
     true
 }
 
-/// X = -Y H^{-1} for H = L L^T, on the columns of Y (R x N, column-major): the substitutions run
-/// over the N columns, each step an axpy of whole R-long columns, so they vectorise over R. With
-/// Y = G^T this gives the transposed gain L^T = -G^T H^{-1}, the layout the sweep needs next.
+/// Zn = -Y L^{-T} for the lower Cholesky factor L, on the columns of Y (R x N, column-major):
+/// column i of Zn is -(Y_i + sum_{k<i} L(i,k) Zn_k) / L(i,i), each step an axpy of whole R-long
+/// columns, so the substitution vectorises over R. With Y = G^T, Zn = -(L^{-1} G)^T: the factor
+/// whose outer product Zn Zn^T = G^T H^{-1} G is the Riccati update of S.
 #[inline(always)]
-fn neg_solve_right<const R: usize, const N: usize, const FMA: bool>(
+fn neg_forward_right<const R: usize, const N: usize, const FMA: bool>(
     l: &[[f64; N]; N],
     inv_diag: &[f64; N],
     y: &[[f64; R]; N],
-    x: &mut [[f64; R]; N],
+    zn: &mut [[f64; R]; N],
 ) {
-    // Z L^T = Y: column i of Z is (Y_i - sum_{k<i} L(i,k) Z_k) / L(i,i). Each column is summed in
-    // a local array: a column of `x` written while other columns of `x` are read would make LLVM
-    // assume aliasing and keep the axpys scalar.
+    // Each column is summed in a local array: a column of `zn` written while other columns of
+    // `zn` are read would make LLVM assume aliasing and keep the axpys scalar.
     for i in 0..N {
         let mut acc = y[i];
-        for (k, xk) in x.iter().enumerate().take(i) {
-            let f = -l[k][i];
+        for (k, zk) in zn.iter().enumerate().take(i) {
+            let f = l[k][i];
+            for r in 0..R {
+                acc[r] = madd::<FMA>(acc[r], zk[r], f);
+            }
+        }
+        let s = -inv_diag[i];
+        for (v, a) in zn[i].iter_mut().zip(&acc) {
+            *v = a * s;
+        }
+    }
+}
+
+/// X = Zn L^{-1} (X L = Zn) for the lower Cholesky factor L: column i of X is
+/// (Zn_i - sum_{k>i} L(k,i) X_k) / L(i,i). After [`neg_forward_right`] this is X = -Y H^{-1}.
+#[inline(always)]
+fn backward_right<const R: usize, const N: usize, const FMA: bool>(
+    l: &[[f64; N]; N],
+    inv_diag: &[f64; N],
+    zn: &[[f64; R]; N],
+    x: &mut [[f64; R]; N],
+) {
+    for i in (0..N).rev() {
+        let mut acc = zn[i];
+        for (k, xk) in x.iter().enumerate().skip(i + 1) {
+            let f = -l[i][k];
             for r in 0..R {
                 acc[r] = madd::<FMA>(acc[r], xk[r], f);
             }
@@ -394,34 +579,34 @@ fn neg_solve_right<const R: usize, const N: usize, const FMA: bool>(
             *v = a * s;
         }
     }
-    // X L = Z, then negate: column i of X is -(Z_i - sum_{k>i} L(k,i) X_k) / L(i,i) for the
-    // unnegated X, i.e. with the negated columns already stored, Z_i * (-1/L(i,i)) - sum ... .
-    for i in (0..N).rev() {
-        let mut acc = x[i];
-        for (k, xk) in x.iter().enumerate().skip(i + 1) {
-            // x[k] already holds -X_k, so adding L(k,i) (-X_k) subtracts L(k,i) X_k.
-            let f = l[i][k];
-            for r in 0..R {
-                acc[r] = madd::<FMA>(acc[r], xk[r], f);
-            }
-        }
-        let s = -inv_diag[i];
-        for (v, a) in x[i].iter_mut().zip(&acc) {
-            *v = a * s;
-        }
-    }
+}
+
+/// X = -Y H^{-1} for H = L L^T, on the columns of Y (R x N, column-major): both substitutions run
+/// over the N columns with axpys of whole R-long columns. With Y = G^T this gives the transposed
+/// gain L^T = -G^T H^{-1}, the layout the sweep needs next.
+#[inline(always)]
+fn neg_solve_right<const R: usize, const N: usize, const FMA: bool>(
+    l: &[[f64; N]; N],
+    inv_diag: &[f64; N],
+    y: &[[f64; R]; N],
+    x: &mut [[f64; R]; N],
+) {
+    let mut zn = [[0.0; R]; N];
+    neg_forward_right::<R, N, FMA>(l, inv_diag, y, &mut zn);
+    backward_right::<R, N, FMA>(l, inv_diag, &zn, x);
 }
 
 /// Factor of H, or of H + tau I with the shift sequence of [`crate::lq::factor_regularised`] (same
-/// tries, same order, same outcome). Returns whether H was shifted, `None` when H is not finite.
+/// tries, same order, same outcome). Returns the shift tau (0 when H itself was factorised, > 0
+/// otherwise), `None` when H is not finite.
 #[inline(always)]
 fn factor_regularised<const N: usize, const FMA: bool>(
     h: &[[f64; N]; N],
     l: &mut [[f64; N]; N],
     inv_diag: &mut [f64; N],
-) -> Option<bool> {
+) -> Option<f64> {
     if cholesky_lower::<N, FMA>(h, l, inv_diag) {
-        return Some(false);
+        return Some(0.0);
     }
     if !h.iter().flatten().all(|v| v.is_finite()) {
         return None;
@@ -434,7 +619,7 @@ fn factor_regularised<const N: usize, const FMA: bool>(
             col[i] += tau;
         }
         if cholesky_lower::<N, FMA>(&shifted, l, inv_diag) {
-            return Some(true);
+            return Some(tau);
         }
         tau *= 10.0;
     }
@@ -475,16 +660,27 @@ pub struct StageOutput<'a, const NX: usize, const NU: usize> {
 #[error("H of the stage is not finite; the Riccati sweep cannot continue")]
 pub struct NonFiniteH;
 
-/// The stage of [`crate::lq::backward_sweep`], same formulas in the same general form:
+/// The stage of [`crate::lq::backward_sweep`]. With PA = S'A, PB = S'B (S' symmetric):
 ///
-/// U = B'S', G = P + U A, H = sym(R + U B), h = q_u + B'(s' + S'd), l = -H^{-1} h, L = -H^{-1} G,
-/// S = sym(Q) + A'(S'A) + L'(HL + G) + G'L, s = q_x + A'(s' + S'd) + G'l + L'(h + Hl).
+/// G' = P' + A'PB, H = sym(R + B'PB), h = q_u + B'(s' + S'd), H (+ tau I) = Lh Lh',
+/// Zn = -G' Lh^{-T}, L' = Zn Lh^{-1} = -G' H^{-1}, l = -H^{-1} h,
+/// S = sym(Q) + A'PA - Zn Zn' - tau L'L, s = q_x + A'(s' + S'd) + G'l - tau L'l.
 ///
-/// Products with a symmetric result are computed on the blocks of the upper triangle and mirrored,
-/// so S comes out exactly symmetric. The gain is solved in transposed form (L' = -G' H^{-1}, whose
-/// substitutions vectorise over NX) because L' is the left factor of both S-terms.
+/// This is the general update of the policy actually taken, S = Q + A'S'A + L'HL + L'G + G'L and
+/// s = q_x + A'(s' + S'd) + G'l + L'(h + Hl), rewritten for L = -(H + tau I)^{-1} G: then
+/// L'HL + L'G + G'L = -G'(H + tau I)^{-1}G - tau L'L and G'l + L'(h + Hl) = G'l - tau L'l, so
+/// without a shift (tau = 0) it is eqs. (11)-(12) as one symmetric rank-NU downdate, and the
+/// tau-terms only run on regularised stages.
+///
+/// Against the form that computed L'HL + L'G + G'L as three products (with K' = L'H + G' formed
+/// first) this saves about 40k of 290k flops, and at NX = 36, NU = 12 it measured 7.5 us against
+/// 9.4 us per stage (back to back in one process). The S-update runs on the blocks of the upper
+/// triangle (rounded to whole vector registers) in one pass, Q's block as the accumulators' start,
+/// and is mirrored, so S comes out exactly symmetric. The gain is solved in transposed form
+/// (substitutions vectorise over NX), and G' comes out of A'PB already transposed.
 #[inline(always)]
 fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>(
+    work: &mut StageWork<NX, NU>,
     inp: &StageInput<'_, NX, NU>,
     out: StageOutput<'_, NX, NU>,
 ) -> Result<bool, NonFiniteH> {
@@ -492,81 +688,85 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     let b = &inp.b.data.0;
     let s_next = &inp.s_next.data.0;
     let c = inp.cost;
+    let StageWork {
+        at,
+        bt,
+        pa,
+        pb,
+        gt,
+        hb,
+        hm,
+        chol,
+        zn,
+        lt,
+    } = work;
 
     // sv = s' + S' d.
     let mut sv = Line(inp.sv_next.data.0[0]);
     gemv::<NX, NX, FMA>(s_next, &inp.d.data.0[0], &mut sv.0, Accum::Add);
 
-    // U = B' S' (NU x NX), from the explicit transpose of B.
-    let mut bt = Line([[0.0; NU]; NX]);
-    transpose_into(b, &mut bt.0);
-    let mut u = Line([[0.0; NU]; NX]);
-    product::<NU, NX, NX, W, FMA>(&bt.0, &Plain(s_next), &mut u.0, Accum::Set, false);
+    // PA = S'A, PB = S'B: S' (symmetric) is the left factor, so both run on its contiguous columns.
+    product::<NX, NX, NX, W, FMA>(s_next, &Plain(a), &mut pa.0, Accum::Set, false);
+    product::<NX, NX, NU, W, FMA>(s_next, &Plain(b), &mut pb.0, Accum::Set, false);
 
-    // G = P + U A; H = sym(R + U B).
-    let mut g = Line(c.hess_ux.data.0);
-    product::<NU, NX, NX, W, FMA>(&u.0, &Plain(a), &mut g.0, Accum::Add, false);
-    let mut hb = Line(c.hess_uu.data.0);
-    product::<NU, NX, NU, W, FMA>(&u.0, &Plain(b), &mut hb.0, Accum::Add, false);
-    let mut hm = Line([[0.0; NU]; NU]);
+    // A' and B', the left factors of every product with A', B': transposed after the products
+    // above have brought A and B into L1 (transposed first, the cache misses on A and B were
+    // exposed in the strided copy instead of overlapping with the FMAs).
+    transpose_into(a, &mut at.0);
+    transpose_into(b, &mut bt.0);
+
+    // G' = P' + A'PB; H = sym(R + B'PB); h = q_u + B' sv.
+    transpose_into(&c.hess_ux.data.0, &mut gt.0);
+    product::<NX, NX, NU, W, FMA>(&at.0, &Plain(&pb.0), &mut gt.0, Accum::Add, false);
+    hb.0 = c.hess_uu.data.0;
+    product::<NU, NX, NU, W, FMA>(&bt.0, &Plain(&pb.0), &mut hb.0, Accum::Add, false);
     for j in 0..NU {
         for i in 0..NU {
             hm.0[j][i] = 0.5 * (hb.0[j][i] + hb.0[i][j]);
         }
     }
-
-    // h = q_u + B' sv.
     let mut h = Line(c.q_u.data.0[0]);
     gemv::<NU, NX, FMA>(&bt.0, &sv.0, &mut h.0, Accum::Add);
 
-    // Factor H (regularised as in lq::factor_regularised), then L' = -G' H^{-1}, l = -H^{-1} h.
-    let mut chol = Line([[0.0; NU]; NU]);
+    // Factor H (regularised as in lq::factor_regularised); Zn = -G' Lh^{-T}, L' = Zn Lh^{-1}, and
+    // the same two substitutions for l.
     let mut inv_diag = [0.0; NU];
-    let shifted =
-        factor_regularised::<NU, FMA>(&hm.0, &mut chol.0, &mut inv_diag).ok_or(NonFiniteH)?;
-    let mut gt = Line([[0.0; NX]; NU]);
-    transpose_into(&g.0, &mut gt.0);
-    let mut lt = Line([[0.0; NX]; NU]);
-    neg_solve_right::<NX, NU, FMA>(&chol.0, &inv_diag, &gt.0, &mut lt.0);
+    let tau = factor_regularised::<NU, FMA>(&hm.0, &mut chol.0, &mut inv_diag).ok_or(NonFiniteH)?;
+    neg_forward_right::<NX, NU, FMA>(&chol.0, &inv_diag, &gt.0, &mut zn.0);
+    backward_right::<NX, NU, FMA>(&chol.0, &inv_diag, &zn.0, &mut lt.0);
     let mut l = [[0.0; 1]; NU];
     let ht: [[f64; 1]; NU] = core::array::from_fn(|i| [h.0[i]]);
     neg_solve_right::<1, NU, FMA>(&chol.0, &inv_diag, &ht, &mut l);
     let l: [f64; NU] = core::array::from_fn(|i| l[i][0]);
 
-    // K' = L' H + G' = (H L + G)'.
-    let mut kt = Line(gt.0);
-    product::<NX, NU, NU, W, FMA>(&lt.0, &Plain(&hm.0), &mut kt.0, Accum::Add, false);
-
-    // S = sym(Q) + A'(S'A) + L'K + G'L on the upper triangle, then mirrored.
-    let mut t = Line([[0.0; NX]; NX]);
-    product::<NX, NX, NX, W, FMA>(s_next, &Plain(a), &mut t.0, Accum::Set, false);
-    let mut at = Line([[0.0; NX]; NX]);
-    transpose_into(a, &mut at.0);
+    // S = Q + A'PA - Zn Zn' (- tau L'L) on the upper triangle in one pass over S (Q's block is
+    // the accumulators' start), then sym(Q) completed and mirrored in one pass over the strided
+    // entries.
     let q = &c.hess_xx.data.0;
     let s = &mut out.s.data.0;
-    for j in 0..NX {
-        for i in 0..=j {
-            s[j][i] = 0.5 * (q[j][i] + q[i][j]);
-        }
-    }
-    product::<NX, NX, NX, W, FMA>(&at.0, &Plain(&t.0), s, Accum::Add, true);
-    // L'K = L' (K')' and G'L = G' (L')': products with a transposed right factor.
-    product::<NX, NU, NX, W, FMA>(&lt.0, &Transposed(&kt.0), s, Accum::Add, true);
-    product::<NX, NU, NX, W, FMA>(&gt.0, &Transposed(&lt.0), s, Accum::Add, true);
-    mirror_upper(s);
-
-    // s = q_x + A' sv + G' l + L'(h + H l).
-    let mut w = h;
-    gemv::<NU, NU, FMA>(&hm.0, &l, &mut w.0, Accum::Add);
+    let terms = Plus(
+        q,
+        MinusSecond(&at.0, &Plain(&pa.0), &zn.0, &Transposed(&zn.0)),
+    );
+    product_t::<NX, NX, W, FMA>(&terms, s, Accum::Set, true);
+    // s = q_x + A' sv + G' l (- tau L' l).
     let svo = &mut out.sv.data.0[0];
     *svo = c.q_x.data.0[0];
     gemv::<NX, NX, FMA>(&at.0, &sv.0, svo, Accum::Add);
     gemv::<NX, NU, FMA>(&gt.0, &l, svo, Accum::Add);
-    gemv::<NX, NU, FMA>(&lt.0, &w.0, svo, Accum::Add);
+    if tau > 0.0 {
+        let mut lt_tau = Line(lt.0);
+        for v in lt_tau.0.iter_mut().flatten() {
+            *v *= tau;
+        }
+        product::<NX, NU, NX, W, FMA>(&lt_tau.0, &Transposed(&lt.0), s, Accum::Sub, true);
+        gemv::<NX, NU, FMA>(&lt_tau.0, &l, svo, Accum::Sub);
+    }
+    sym_mirror_upper(s, q);
 
     out.ff.data.0[0] = l;
     transpose_into(&lt.0, &mut out.gain.data.0);
-    Ok(shifted)
+    Ok(tau > 0.0)
 }
 
 /// The compiled variants: name, doubles per vector register (selects the register blocks, see
@@ -634,11 +834,13 @@ macro_rules! variant {
 
             $(#[target_feature(enable = $feat)])?
             pub(super) fn stage<const NX: usize, const NU: usize>(
+                work: &mut StageWork<NX, NU>,
                 inp: &StageInput<'_, NX, NU>,
                 out: StageOutput<'_, NX, NU>,
             ) -> Result<bool, NonFiniteH> {
-                stage_body::<NX, NU, $w, $fma>(inp, out)
+                stage_body::<NX, NU, $w, $fma>(work, inp, out)
             }
+
         }
     };
 }
@@ -794,7 +996,8 @@ pub fn neg_solve_right_spd<const R: usize, const N: usize>(
 }
 
 /// One stage of the Riccati backward sweep (see `stage_body` for the formulas), allocation-free, in
-/// the best variant of this CPU. Returns whether H was regularised.
+/// the best variant of this CPU. Returns whether H was regularised. A sweep should call
+/// [`riccati_stage_in`] with one [`StageWork`] for all stages instead.
 pub fn riccati_stage<const NX: usize, const NU: usize>(
     inp: &StageInput<'_, NX, NU>,
     out: StageOutput<'_, NX, NU>,
@@ -808,26 +1011,43 @@ pub fn riccati_stage_with<const NX: usize, const NU: usize>(
     inp: &StageInput<'_, NX, NU>,
     out: StageOutput<'_, NX, NU>,
 ) -> Result<bool, NonFiniteH> {
-    dispatch!(isa.or_supported(), stage(inp, out))
+    riccati_stage_in_with(isa, &mut StageWork::default(), inp, out)
+}
+
+/// [`riccati_stage`] on the caller's temporaries, reused from stage to stage.
+pub fn riccati_stage_in<const NX: usize, const NU: usize>(
+    work: &mut StageWork<NX, NU>,
+    inp: &StageInput<'_, NX, NU>,
+    out: StageOutput<'_, NX, NU>,
+) -> Result<bool, NonFiniteH> {
+    riccati_stage_in_with(Isa::detect(), work, inp, out)
+}
+
+/// [`riccati_stage_in`] with a chosen variant.
+pub fn riccati_stage_in_with<const NX: usize, const NU: usize>(
+    isa: Isa,
+    work: &mut StageWork<NX, NU>,
+    inp: &StageInput<'_, NX, NU>,
+    out: StageOutput<'_, NX, NU>,
+) -> Result<bool, NonFiniteH> {
+    dispatch!(isa.or_supported(), stage(work, inp, out))
 }
 
 /// Floating-point operations of one [`riccati_stage`] at NX, NU as this implementation does them
-/// (multiply and add counted separately; products with symmetric results counted on the upper
-/// triangle; transposes and copies not counted). Used to report GFLOP/s.
+/// (multiply and add counted separately; the symmetric S-update counted on its upper triangle;
+/// transposes and copies not counted). Used to report GFLOP/s.
 pub const fn stage_flops(nx: usize, nu: usize) -> usize {
     let upper = nx * (nx + 1) / 2;
     2 * nx * nx // S'd
-        + 2 * nu * nx * nx // U = B'S'
-        + 2 * nu * nx * nx // U A
-        + 2 * nu * nx * nu // U B
+        + 2 * nx * nx * nx // PA = S'A
+        + 2 * nx * nx * nu // PB = S'B
+        + 2 * nx * nx * nu // A'PB
+        + 2 * nu * nx * nu // B'PB
         + 2 * nu * nx // B'sv
         + nu * nu * nu / 3 // Cholesky
         + 2 * nu * nu * (nx + 1) // two triangular solves, NX + 1 right-hand sides
-        + 2 * nx * nu * nu // L'H
-        + 2 * nx * nx * nx // S'A
-        + 2 * upper * nx // A'(S'A), upper
-        + 2 * 2 * upper * nu // L'K + G'L, upper
-        + 2 * nu * nu + 2 * nx * nx + 4 * nx * nu // vector terms of s
+        + 2 * upper * (nx + nu) // A'PA - Zn Zn', upper
+        + 2 * nx * nx + 2 * nx * nu // A'sv + G'l
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@
 //! that large states (NX = 36, NU = 12) live on the heap and the sweeps allocate nothing.
 
 use crate::cost::{StageQuadratic, TerminalQuadratic};
-use crate::kernels::{riccati_stage, StageInput, StageOutput};
+use crate::kernels::{riccati_stage_in, StageInput, StageOutput, StageWork};
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 /// Data of the LQ subproblem: min sum_n l_n(dx_n, du_n) + l_N(dx_N) subject to
@@ -119,9 +119,10 @@ pub struct RiccatiError {
 /// eq. (11), Q + A'S'A - L'HL, and the last term of s vanishes (eq. 12); the general form used here is the
 /// value of the policy actually taken, so it stays consistent when H was regularised.
 ///
-/// Each stage runs in [`crate::kernels::riccati_stage`]: fixed-size register-blocked products chosen for
-/// this CPU at run time (about 3.5x faster than nalgebra's `SMatrix` operators at 36 states and 12
-/// controls), symmetric products on their upper triangle, and H regularised as in [`factor_regularised`].
+/// Each stage runs in [`crate::kernels::riccati_stage_in`]: fixed-size register-blocked products chosen
+/// for this CPU at run time (about 10x faster than nalgebra's `SMatrix` operators at 36 states and 12
+/// controls), the S-update as one symmetric downdate on its upper triangle, H factorised by Cholesky
+/// and regularised as in [`factor_regularised`], the gains by triangular solves.
 /// The stage needs a symmetric S_{n+1}; every S_n it returns is, and S_N is the symmetric part of Q_N
 /// (the only part the quadratic form dx' Q_N dx sees).
 pub fn backward_sweep<const NX: usize, const NU: usize>(
@@ -155,6 +156,8 @@ pub fn backward_stages<const NX: usize, const NU: usize>(
 ) -> Result<(), RiccatiError> {
     // Stages past N do not exist: the range is clipped rather than indexed out of bounds.
     let end = stages.end.min(p.stages());
+    // One set of stage temporaries for the whole range (zeroed once, not per stage).
+    let mut work = StageWork::<NX, NU>::default();
     for n in (stages.start.min(end)..end).rev() {
         let (hess, hess_next) = sol.value_hess.split_at_mut(n + 1);
         let (grad, grad_next) = sol.value_grad.split_at_mut(n + 1);
@@ -172,7 +175,8 @@ pub fn backward_stages<const NX: usize, const NU: usize>(
             ff: &mut sol.ff[n],
             gain: &mut sol.gain[n],
         };
-        let shifted = riccati_stage(&inp, out).map_err(|_| RiccatiError { stage: n })?;
+        let shifted =
+            riccati_stage_in(&mut work, &inp, out).map_err(|_| RiccatiError { stage: n })?;
         sol.regularised += shifted as usize;
     }
     Ok(())

@@ -52,6 +52,9 @@ fn check_nn<const M: usize, const K: usize, const N: usize>(rng: &mut Rng) {
         let mut c = c0;
         mul_nn_with(isa, &a, &b, &mut c, Accum::Add);
         assert_close(&c, &(c0 + a * b), &format!("{isa:?} nn {M}x{K}x{N} add"));
+        let mut c = c0;
+        mul_nn_with(isa, &a, &b, &mut c, Accum::Sub);
+        assert_close(&c, &(c0 - a * b), &format!("{isa:?} nn {M}x{K}x{N} sub"));
     }
 }
 
@@ -92,6 +95,9 @@ fn nt_tn_and_vector_products_match_nalgebra() {
     let y0 = y;
     mul_vec(&a, &x, &mut y, Accum::Add);
     assert_close(&y, &(y0 + a * x), "A x add");
+    let mut y = y0;
+    mul_vec(&a, &x, &mut y, Accum::Sub);
+    assert_close(&y, &(y0 - a * x), "A x sub");
     let mut z = SVector::<f64, 12>::zeros();
     tr_mul_vec(&b, &x, &mut z);
     assert_close(&z, &b.tr_mul(&x), "B' x");
@@ -262,6 +268,51 @@ fn riccati_stage_regularises_like_lq_and_rejects_non_finite_h() {
         gain: &mut gain,
     };
     assert_eq!(riccati_stage(&inp, out), Err(NonFiniteH));
+}
+
+#[test]
+fn a_reused_stage_workspace_gives_the_result_of_a_fresh_one() {
+    // The sweep keeps one StageWork for all stages: what an earlier stage (here a larger, shifted
+    // one) left in it must not change a later stage by a single bit.
+    let mut rng = Rng(23);
+    let mut first = one_stage::<36, 12>(&mut rng);
+    first.b[0].fill(0.0);
+    first.stage[0].hess_uu = -SMatrix::identity() * 1e3;
+    let second = one_stage::<36, 12>(&mut rng);
+    let run = |p: &LqProblem<36, 12>, isa: Isa, work: Option<&mut StageWork<36, 12>>| {
+        let inp = StageInput {
+            a: &p.a[0],
+            b: &p.b[0],
+            d: &p.d[0],
+            cost: &p.stage[0],
+            s_next: &p.terminal.hess_xx,
+            sv_next: &p.terminal.q_x,
+        };
+        let (mut s, mut sv) = (SMatrix::zeros(), SVector::zeros());
+        let (mut ff, mut gain) = (SVector::zeros(), SMatrix::zeros());
+        let out = StageOutput {
+            s: &mut s,
+            sv: &mut sv,
+            ff: &mut ff,
+            gain: &mut gain,
+        };
+        let shifted = match work {
+            Some(w) => riccati_stage_in_with(isa, w, &inp, out),
+            None => riccati_stage_with(isa, &inp, out),
+        }
+        .unwrap();
+        (s, sv, ff, gain, shifted)
+    };
+    for isa in VARIANTS {
+        let mut work = Box::<StageWork<36, 12>>::default();
+        assert!(
+            run(&first, isa, Some(&mut work)).4,
+            "{isa:?}: the first stage is shifted"
+        );
+        let reused = run(&second, isa, Some(&mut work));
+        let fresh = run(&second, isa, None);
+        assert_eq!(reused, fresh, "{isa:?}");
+    }
 }
 
 proptest! {
