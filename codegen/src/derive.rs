@@ -51,10 +51,18 @@ impl Layout {
 
 /// Traces f alone: outputs are f(x, u). `point` (length nx + nu) is where comparisons are frozen.
 /// A panic in the model's `eval` propagates (the [`Builder`](crate::Builder) turns it into an error).
+///
+/// A model with its own Jacobian route ([`GenericModel::eval_jacobians`]) gives f from that route
+/// (pruned to f by the caller), so that `f` is the same computation as the f of [`trace_f_jac`]:
+/// see there.
 pub fn trace_f<M: GenericModel>(model: &M, point: &[f64]) -> Result<Graph, TraceError> {
     let (nx, nu) = (model.nx(), model.nu());
     check_point(point, nx + nu)?;
     trace::trace(point, true, |inputs| {
+        if let Some(mut out) = provided(model, inputs) {
+            out.truncate(nx);
+            return out;
+        }
         let mut xdot = vec![Tracer::constant(0.0); nx];
         model.eval(&inputs[..nx], &inputs[nx..], &mut xdot);
         xdot
@@ -64,6 +72,15 @@ pub fn trace_f<M: GenericModel>(model: &M, point: &[f64]) -> Result<Graph, Trace
 /// Traces f and its Jacobians into one graph with the outputs of [`Layout`]: through the model's own
 /// [`GenericModel::eval_jacobians`] when it has one, else by duals over the tracer seeded as `seeding`
 /// says.
+///
+/// f itself is computed the way [`trace_f`] computes it, so that the emitted `f_jac`'s f is bit for
+/// bit `f` (the emitter's rewrites look at each subexpression alone) and a step with sensitivities
+/// lands where a plain step does. With a model's own route that is the route's f: for a robot the
+/// inverse-dynamics f `M^{-1} (B u - ID(x, 0))`, whose kinematics and mass matrix the Jacobian needs
+/// anyway (HyQ: a separate ABA pass added 3.5k operations to `f_jac`'s 43.1k, and f alone is 5.1k
+/// operations by this route against 5.2k by ABA). Otherwise f comes from a plain pass of `eval`,
+/// not from the duals' real parts (num-dual divides by multiplying with a reciprocal); the pass
+/// shares every common subexpression with the Jacobian code.
 pub fn trace_f_jac<M: GenericModel>(
     model: &M,
     point: &[f64],
@@ -72,19 +89,14 @@ pub fn trace_f_jac<M: GenericModel>(
     let (nx, nu) = (model.nx(), model.nu());
     check_point(point, nx + nu)?;
     trace::trace(point, true, |inputs| {
-        let mut out = match provided(model, inputs) {
-            Some(out) => out,
-            None => match seeding {
-                Seeding::Columns => columns(model, inputs),
-                Seeding::Chunks8 => chunks::<8, M>(model, inputs),
-                Seeding::Chunks16 => chunks::<16, M>(model, inputs),
-            },
+        if let Some(out) = provided(model, inputs) {
+            return out;
+        }
+        let mut out = match seeding {
+            Seeding::Columns => columns(model, inputs),
+            Seeding::Chunks8 => chunks::<8, M>(model, inputs),
+            Seeding::Chunks16 => chunks::<16, M>(model, inputs),
         };
-        // f itself from a plain pass of `eval`, not from the duals' real parts (num-dual divides by
-        // multiplying with a reciprocal) nor from a model's own Jacobian route (which may compute f
-        // another way, e.g. inverse dynamics instead of ABA): so `f_jac`'s f is bit for bit `f` and the
-        // generic f64 code, and a step with sensitivities lands where a plain step does. The pass
-        // shares every common subexpression with the Jacobian code.
         let mut f = vec![Tracer::constant(0.0); nx];
         model.eval(&inputs[..nx], &inputs[nx..], &mut f);
         out[..nx].copy_from_slice(&f);

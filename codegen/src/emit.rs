@@ -127,8 +127,8 @@ fn block_slot(b: Block) -> usize {
 /// where that is exact (`a + -b` is `a - b`, `-a * b + c` is `c - a * b`, `-a * 2` is `a * -2`), and
 /// an add or subtract with a product operand becomes a multiply-add. Every rewrite depends only on the
 /// node and its operands, never on how often a value is read elsewhere: a subexpression is then
-/// emitted alike in every graph it occurs in, so `f` and the f inside `f_jac` (one plain `eval`
-/// pass in both traces) stay bit for bit equal, as do split and unsplit code.
+/// emitted alike in every graph it occurs in, so `f` and the f inside `f_jac` (one computation in
+/// both traces) stay bit for bit equal, as do split and unsplit code.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Form {
     /// The node's own operation on its own operands.

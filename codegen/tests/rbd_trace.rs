@@ -149,8 +149,7 @@ fn rnea_route_traces_and_is_smaller_than_duals_through_aba() {
         robot
             .eval_jacobians_with(&mut jw, &inp[..nx], &inp[nx..], &mut f, &mut a, &mut b)
             .unwrap();
-        // The generator takes f itself from a plain `eval` pass (so f_jac's f is bit for bit f).
-        robot.eval(&inp[..nx], &inp[nx..], &mut f);
+        // The generator takes f from the same route (so f_jac's f is bit for bit f).
         f.into_iter().chain(a).chain(b).collect()
     })
     .unwrap();

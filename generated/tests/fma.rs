@@ -47,7 +47,7 @@ macro_rules! compare {
         let (mut b1, mut b2) = ([[0.0; $nx]; $nu], [[0.0; $nx]; $nu]);
         $m::f_jac(&x, &u, &mut g1, &mut a1, &mut b1);
         $m::f_jac_plain(&x, &u, &mut g2, &mut a2, &mut b2);
-        // f_jac's f is f in either instance (one plain `eval` pass, emitted alike in both graphs).
+        // f_jac's f is f in either instance (one computation, emitted alike in both graphs).
         assert_eq!(g1, f1, "{}", $m::NAME);
         assert_eq!(g2, f2, "{}", $m::NAME);
         let (fa1, fa2) = (a1.as_flattened(), a2.as_flattened());

@@ -22,8 +22,9 @@ fn robots_implement_the_solver_interfaces_with_their_dimensions() {
     assert!(step.step(0, &x, &u).iter().all(|v| v.is_finite()));
 }
 
-/// `f_jac` (traced through the inverse-dynamics route: RNEA, mass matrix, LTL solve) and `f` (traced
-/// through ABA) are different algorithms for the same dynamics: they must agree to rounding.
+/// `f_jac`'s f and `f` are both traced through the inverse-dynamics route (RNEA, mass matrix, LTL
+/// solve); whatever the route, they must agree to rounding (`generated/tests/fma.rs` checks them bit
+/// for bit).
 #[test]
 fn hyq_f_jac_returns_the_same_f() {
     let mut x = [0.0; 36];
