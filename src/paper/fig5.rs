@@ -434,8 +434,8 @@ pub struct AlgorithmStats {
     /// e_4 over the stable samples.
     pub after_4: Option<Stat>,
     pub unstable_samples: usize,
-    /// Mean and std of e_k over the stable samples, for the iterations k that every stable sample
-    /// ran before its last (whose e is 0 by definition).
+    /// Mean and std of e_k over the stable samples, k = 0 up to the longest run; a run stopped
+    /// before k counts with e_k = 0 (it is at its limit to round-off, [`ROUNDOFF`]).
     pub distance: Vec<Stat>,
     /// The regression line of `distance`.
     pub regression: Option<Regression>,
@@ -447,13 +447,11 @@ impl AlgorithmStats {
     fn from_runs(runs: &[&RunOutcome]) -> Self {
         let stable: Vec<&RunOutcome> = runs.iter().copied().filter(|r| r.rate.is_some()).collect();
         let rates: Vec<f64> = stable.iter().filter_map(|r| r.rate).collect();
-        let early: Vec<f64> = stable
-            .iter()
-            .filter_map(|r| r.distances.get(EARLY_ITERATION).copied())
-            .collect();
-        let kmax = stable.iter().map(|r| r.iterations).min().unwrap_or(0);
-        let distance: Vec<Stat> = (0..kmax)
-            .filter_map(|k| stat(&stable.iter().map(|r| r.distances[k]).collect::<Vec<_>>()))
+        let e = |r: &RunOutcome, k: usize| r.distances.get(k).copied().unwrap_or(0.0);
+        let early: Vec<f64> = stable.iter().map(|r| e(r, EARLY_ITERATION)).collect();
+        let kmax = stable.iter().map(|r| r.iterations).max().unwrap_or(0);
+        let distance: Vec<Stat> = (0..=kmax)
+            .filter_map(|k| stat(&stable.iter().map(|r| e(r, k)).collect::<Vec<_>>()))
             .collect();
         let enough = 2 * stable.len() >= runs.len().max(1);
         let iterations: Vec<f64> = runs.iter().map(|r| r.iterations as f64).collect();
@@ -650,7 +648,8 @@ pub fn run<M: ContinuousModel<NX, NU> + Clone + Send>(
 }
 
 /// The Fig. 5 plot: per algorithm the mean distance (markers) with a band of one standard deviation
-/// (clipped at 1e-3 of the mean on the log axis), and its regression line dashed in the same colour.
+/// (its lower edge clipped at a tenth of the mean on the log axis, where the std exceeds the mean),
+/// and its regression line dashed in the same colour.
 fn plot_distances(
     path: &std::path::Path,
     names: &[String],
@@ -664,25 +663,33 @@ fn plot_distances(
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| err(&e))?;
     }
-    let lo = |d: &Stat| (d.mean - d.std).max(d.mean * 1e-3);
+    let lo = |d: &Stat| (d.mean - d.std).max(d.mean * 0.1);
+    // Below 1e-12 the distances measure how well U* itself is converged, not the iteration.
+    let shown = |s: &AlgorithmStats| -> Vec<(usize, Stat)> {
+        s.distance
+            .iter()
+            .copied()
+            .enumerate()
+            .take_while(|(_, d)| d.mean > 1e-12)
+            .collect()
+    };
     let kmax = stats
         .iter()
-        .map(|s| s.distance.len())
+        .map(|s| shown(s).len())
         .max()
         .unwrap_or(0)
         .max(2)
         - 1;
     let ymin = stats
         .iter()
-        .flat_map(|s| s.distance.iter().map(lo))
-        .filter(|v| *v > 0.0)
+        .flat_map(|s| shown(s).into_iter().map(|(_, d)| lo(&d)))
         .fold(1.0f64, f64::min);
     let draw = || -> Result<(), Box<dyn std::error::Error>> {
         let root = SVGBackend::new(path, (900, 600)).into_drawing_area();
         root.fill(&WHITE)?;
         let mut chart = ChartBuilder::on(&root)
             .caption(
-                format!("|U[k] - U*| / |U[0] - U*|, mean +- std, regression lines ({tag} sensitivities)"),
+                format!("|U[k] - U*| / |U[0] - U*|: mean, +- std (low edge >= mean/10), regression ({tag})"),
                 ("sans-serif", 18),
             )
             .margin(10)
@@ -697,31 +704,17 @@ fn plot_distances(
             .draw()?;
         for (i, (n, s)) in names.iter().zip(stats).enumerate() {
             let color = COLORS[i % COLORS.len()];
-            let band: Vec<(f64, f64)> = s
-                .distance
+            let pts = shown(s);
+            let band: Vec<(f64, f64)> = pts
                 .iter()
-                .enumerate()
-                .map(|(k, d)| (k as f64, d.mean + d.std))
-                .chain(
-                    s.distance
-                        .iter()
-                        .enumerate()
-                        .rev()
-                        .map(|(k, d)| (k as f64, lo(d))),
-                )
-                .filter(|&(_, y)| y > 0.0 && y.is_finite())
+                .map(|&(k, d)| (k as f64, d.mean + d.std))
+                .chain(pts.iter().rev().map(|&(k, d)| (k as f64, lo(&d))))
                 .collect();
             chart.draw_series(std::iter::once(Polygon::new(
                 band,
                 color.mix(0.12).filled(),
             )))?;
-            let mean: Vec<(f64, f64)> = s
-                .distance
-                .iter()
-                .enumerate()
-                .map(|(k, d)| (k as f64, d.mean))
-                .filter(|&(_, y)| y > 0.0)
-                .collect();
+            let mean: Vec<(f64, f64)> = pts.iter().map(|&(k, d)| (k as f64, d.mean)).collect();
             let label = match (s.rate, s.regression) {
                 (Some(c), Some(r)) => format!("{n}: C = {:.3}, regression {:.3}", c.mean, r.rate),
                 (Some(c), None) => format!("{n}: C = {:.3}", c.mean),
@@ -745,6 +738,7 @@ fn plot_distances(
         }
         chart
             .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .draw()?;
