@@ -507,15 +507,12 @@ where
                 }
                 // The new stages follow the guess: states and controls, and as the closed-loop rollout
                 // reference (u = u_g + L (x - x_g), the held gain, no feedforward).
-                for i in n + 1 - stages..=n {
-                    self.x[i] = xg[i];
-                    self.ref_x[i] = xg[i];
-                }
-                for i in n - stages..n {
-                    self.u[i] = ug[i];
-                    self.ref_u[i] = ug[i];
-                    self.sol.ff[i].fill(0.0);
-                }
+                let (xs, us) = (n + 1 - stages.., n - stages..n);
+                self.x[xs.clone()].copy_from_slice(&xg[xs.clone()]);
+                self.ref_x[xs.clone()].copy_from_slice(&xg[xs]);
+                self.u[us.clone()].copy_from_slice(&ug[us.clone()]);
+                self.ref_u[us.clone()].copy_from_slice(&ug[us.clone()]);
+                self.sol.ff[us].iter_mut().for_each(|f| f.fill(0.0));
             }
         }
         self.times.shift_ms = ms(t);

@@ -542,9 +542,9 @@ impl TaskCost for RecedingTracking {
 /// The cost the controller runs: one type for the three tasks, so that one loop serves them.
 #[derive(Debug, Clone)]
 pub enum Fig7Cost {
-    Tracking(RecedingTracking),
+    Tracking(Box<RecedingTracking>),
     /// The joint-reference trot or the stand.
-    Joint(RecedingTrot),
+    Joint(Box<RecedingTrot>),
 }
 
 macro_rules! each {
@@ -570,7 +570,7 @@ impl Cost<NX, NU> for Fig7Cost {
         each!(self, c => c.terminal_quadratic(x, out))
     }
     fn stages(&self) -> Option<usize> {
-        each!(self, c => Cost::stages(c))
+        each!(self, c => c.stages())
     }
 }
 
@@ -588,7 +588,7 @@ impl TaskCost for Fig7Cost {
         each!(self, c => c.running(stage, x, u))
     }
     fn joint_reference(&self, stage: u64) -> [f64; 12] {
-        each!(self, c => TaskCost::joint_reference(c, stage))
+        each!(self, c => c.joint_reference(stage))
     }
 }
 
@@ -665,14 +665,18 @@ fn task_cost(
             let mut c =
                 RecedingTracking::new(r.clone(), config.dt, config.stages, config.torque_weight);
             c.offer_tail = config.reference_tail;
-            Fig7Cost::Tracking(c)
+            Fig7Cost::Tracking(Box::new(c))
         }
-        (Fig7Task::Stand, _) => Fig7Cost::Joint(RecedingTrot::standing(
+        (Fig7Task::Stand, _) => Fig7Cost::Joint(Box::new(RecedingTrot::standing(
             stand.clone(),
             config.dt,
             config.stages,
-        )),
-        _ => Fig7Cost::Joint(RecedingTrot::new(stand.clone(), config.dt, config.stages)),
+        ))),
+        _ => Fig7Cost::Joint(Box::new(RecedingTrot::new(
+            stand.clone(),
+            config.dt,
+            config.stages,
+        ))),
     }
 }
 
