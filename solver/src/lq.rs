@@ -120,8 +120,9 @@ pub struct RiccatiError {
 /// value of the policy actually taken, so it stays consistent when H was regularised.
 ///
 /// Each stage runs in [`crate::kernels::riccati_stage_in`]: fixed-size register-blocked products chosen
-/// for this CPU at run time (about 10x faster than nalgebra's `SMatrix` operators at 36 states and 12
-/// controls), the S-update as one symmetric downdate on its upper triangle, H factorised by Cholesky
+/// for this CPU at run time (36 states, 12 controls: 6.4 us per stage in a min-of-300 A/B, and
+/// 13 us against 78 us with nalgebra's `SMatrix` operators in the criterion bench on a loaded
+/// machine), the S-update as one symmetric downdate on its upper triangle, H factorised by Cholesky
 /// and regularised as in [`factor_regularised`], the gains by triangular solves.
 /// The stage needs a symmetric S_{n+1}; every S_n it returns is, and S_N is the symmetric part of Q_N
 /// (the only part the quadratic form dx' Q_N dx sees).
