@@ -78,7 +78,7 @@ pub struct PaperArgs {
     #[arg(long)]
     pub stand: bool,
     /// fig7: the trot's time-varying joint references with the fig4 weights instead of tracking the
-    /// optimised trot (full steps diverge on it, see the README).
+    /// optimised trot (with full steps the multiple-shooting variants diverge on it, see the README).
     #[arg(long)]
     pub joint_reference: bool,
     /// Solver threads (fig4) or sample threads (fig5/fig6).
