@@ -199,7 +199,11 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX
     fn stage(&self, n: usize, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
         let ex = x - self.x_ref[n];
         let eu = u - self.u_ref[n];
-        0.5 * ((self.q[n] * ex).dot(&ex) + (self.r[n] * eu).dot(&eu))
+        // `mul_to` reads the weights in place: `self.q[n] * ex` would copy the NX x NX matrix first.
+        let (mut qx, mut ru) = (SVector::<f64, NX>::zeros(), SVector::<f64, NU>::zeros());
+        self.q[n].mul_to(&ex, &mut qx);
+        self.r[n].mul_to(&eu, &mut ru);
+        0.5 * (qx.dot(&ex) + ru.dot(&eu))
     }
 
     fn stage_quadratic(
@@ -211,24 +215,26 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX
     ) {
         let ex = x - self.x_ref[n];
         let eu = u - self.u_ref[n];
-        out.q_x = self.q[n] * ex;
-        out.q_u = self.r[n] * eu;
+        self.q[n].mul_to(&ex, &mut out.q_x);
+        self.r[n].mul_to(&eu, &mut out.q_u);
         out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
-        out.hess_xx = self.q[n];
-        out.hess_uu = self.r[n];
+        out.hess_xx.copy_from(&self.q[n]);
+        out.hess_uu.copy_from(&self.r[n]);
         out.hess_ux.fill(0.0);
     }
 
     fn terminal(&self, x: &SVector<f64, NX>) -> f64 {
         let e = x - self.x_ref[self.u_ref.len()];
-        0.5 * (self.q_final * e).dot(&e)
+        let mut qe = SVector::<f64, NX>::zeros();
+        self.q_final.mul_to(&e, &mut qe);
+        0.5 * qe.dot(&e)
     }
 
     fn terminal_quadratic(&self, x: &SVector<f64, NX>, out: &mut TerminalQuadratic<NX>) {
         let e = x - self.x_ref[self.u_ref.len()];
-        out.q_x = self.q_final * e;
+        self.q_final.mul_to(&e, &mut out.q_x);
         out.q = 0.5 * out.q_x.dot(&e);
-        out.hess_xx = self.q_final;
+        out.hess_xx.copy_from(&self.q_final);
     }
 
     fn stages(&self) -> Option<usize> {

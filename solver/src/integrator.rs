@@ -292,13 +292,10 @@ fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
     let tiny = NX as f64 * f64::EPSILON * m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
     let mut perm = [0usize; NX];
     for k in 0..NX {
-        let mut p = k;
-        let mut best = m[k][k].abs();
-        for i in k + 1..NX {
-            let v = m[k][i].abs();
-            if v > best {
-                best = v;
-                p = i;
+        let (mut p, mut best) = (k, m[k][k].abs());
+        for (i, v) in m[k].iter().enumerate().skip(k + 1) {
+            if v.abs() > best {
+                (p, best) = (i, v.abs());
             }
         }
         perm[k] = p;
@@ -756,7 +753,8 @@ mod tests {
         let (m, rhs) = pivoting_system();
         // nalgebra's LU-based inverse as the independent reference.
         let inv = m.try_inverse().expect("regular test matrix");
-        let solve = |f: fn(&mut [[f64; 10]; 10], &mut [[f64; 10]; 3]) -> bool| {
+        type Variant = fn(&mut [[f64; 10]; 10], &mut [[f64; 10]; 3]) -> bool;
+        let solve = |f: Variant| {
             let (mut a, mut b) = (m, rhs);
             assert!(f(&mut a.data.0, &mut b.data.0));
             (a, b)

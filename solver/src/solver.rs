@@ -12,9 +12,11 @@
 //! thread count.
 
 use crate::cost::Cost;
+use crate::cost::StageQuadratic;
 use crate::dynamics::DiscreteDynamics;
 use crate::error::SolverError;
-use crate::lq::{backward_sweep, forward_sweep, LqProblem, LqSolution};
+use crate::kernels::{riccati_stage, StageInput, StageOutput};
+use crate::lq::{backward_sweep, backward_terminal, forward_sweep, LqProblem, LqSolution};
 use crate::variant::{Partition, Variant};
 use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
@@ -83,6 +85,16 @@ pub struct Settings {
     pub threads: usize,
     /// Keep a copy of (x, u, d) after every iteration in [`SolveResult::iterates`] (for plots).
     pub store_iterates: bool,
+    /// With more than one thread, run the Riccati backward sweep of each block of stages while the
+    /// other threads linearise the block before it (see [`linearise_and_sweep`]): the sweep is
+    /// serial, so otherwise the other threads idle through it. Same arithmetic, same results; off, the
+    /// phases run one after the other and are timed separately.
+    #[serde(default = "default_overlap")]
+    pub overlap_backward: bool,
+}
+
+fn default_overlap() -> bool {
+    true
 }
 
 impl Default for Settings {
@@ -96,6 +108,7 @@ impl Default for Settings {
             merit_weight: MeritWeight::Auto,
             threads: 1,
             store_iterates: false,
+            overlap_backward: true,
         }
     }
 }
@@ -187,6 +200,10 @@ pub struct PhaseTimes {
     pub rollout_ms: f64,
     /// The whole globalisation: trial rollouts, cost and merit evaluation.
     pub line_search_ms: f64,
+    /// Sensitivities, cost models and backward sweep when they overlap ([`Settings::overlap_backward`]
+    /// with more than one thread); the three fields above are then zero.
+    #[serde(default)]
+    pub overlapped_ms: f64,
 }
 
 /// What one iteration produced (iteration 0 is the initial rollout of the guess).
@@ -632,31 +649,42 @@ where
         } = self;
         let pool = pool.as_ref();
 
-        approximate(
-            pool,
-            problem,
-            &ws.x,
-            &ws.u,
-            &mut ws.lq,
-            0..n,
-            true,
-            k,
-            &mut times,
-        )?;
-
-        let t = Instant::now();
-        backward_sweep(&ws.lq, &mut ws.sol).map_err(|e| SolverError::NonFiniteCost {
-            iteration: k,
-            stage: e.stage,
-        })?;
-        times.backward_ms = ms(t);
+        match pool.filter(|_| settings.overlap_backward) {
+            Some(pool) => {
+                let t = Instant::now();
+                linearise_and_sweep(pool, problem, &ws.x, &ws.u, &mut ws.lq, &mut ws.sol, k)?;
+                times.overlapped_ms = ms(t);
+            }
+            None => {
+                approximate(
+                    pool,
+                    problem,
+                    &ws.x,
+                    &ws.u,
+                    &mut ws.lq,
+                    0..n,
+                    true,
+                    k,
+                    &mut times,
+                )?;
+                let t = Instant::now();
+                backward_sweep(&ws.lq, &mut ws.sol).map_err(|e| SolverError::NonFiniteCost {
+                    iteration: k,
+                    stage: e.stage,
+                })?;
+                times.backward_ms = ms(t);
+            }
+        }
 
         let t = Instant::now();
         forward_sweep(&ws.lq, &mut ws.sol);
         if let MeritWeight::Auto = settings.merit_weight {
             let lambda_max = (0..n)
                 .map(|i| {
-                    (ws.sol.value_grad[i + 1] + ws.sol.value_hess[i + 1] * ws.sol.dx[i + 1]).amax()
+                    // lambda = s + S dx, with S read in place (`S * dx` would copy it first).
+                    let mut s_dx = SVector::<f64, NX>::zeros();
+                    ws.sol.value_hess[i + 1].mul_to(&ws.sol.dx[i + 1], &mut s_dx);
+                    (ws.sol.value_grad[i + 1] + s_dx).amax()
                 })
                 .fold(0.0, f64::max);
             st.merit_weight = st.merit_weight.max(2.0 * lambda_max);
@@ -984,16 +1012,18 @@ where
     let t = Instant::now();
     {
         let dynamics = &problem.dynamics;
-        for_each_pair(pool, &mut lq.a[s0..s1], &mut lq.b[s0..s1], |j, a, b| {
+        // The finiteness check runs where the matrices were just written (in cache, in parallel).
+        let bad = min_over_pair(pool, &mut lq.a[s0..s1], &mut lq.b[s0..s1], |j, a, b| {
             let i = s0 + j;
             dynamics.sensitivities(i, &x[i], &u[i], a, b);
+            (!all_finite(a) || !all_finite(b)).then_some(i)
         });
-    }
-    if let Some(stage) = (s0..s1).find(|&i| !all_finite(&lq.a[i]) || !all_finite(&lq.b[i])) {
-        return Err(SolverError::NonFiniteRollout {
-            iteration: k,
-            stage,
-        });
+        if let Some(stage) = bad {
+            return Err(SolverError::NonFiniteRollout {
+                iteration: k,
+                stage,
+            });
+        }
     }
     times.sensitivities_ms += ms(t);
 
@@ -1001,35 +1031,10 @@ where
     let cost = &problem.cost;
     let bad = min_over(pool, &mut lq.stage[s0..s1], |j, m| {
         let i = s0 + j;
-        cost.stage_quadratic(i, &x[i], &u[i], m);
-        let finite = m.q.is_finite()
-            && all_finite(&m.q_x)
-            && all_finite(&m.q_u)
-            && all_finite(&m.hess_xx)
-            && all_finite(&m.hess_uu)
-            && all_finite(&m.hess_ux);
-        if !finite {
-            Some((i, false))
-        } else if m.hess_uu.cholesky().is_none() {
-            Some((i, true))
-        } else {
-            None
-        }
+        checked_stage_quadratic(cost, i, &x[i], &u[i], m).map(|e| LinearisationError::Cost(i, e))
     });
-    match bad {
-        Some((stage, false)) => {
-            return Err(SolverError::NonFiniteCost {
-                iteration: k,
-                stage,
-            })
-        }
-        Some((stage, true)) => {
-            return Err(SolverError::RNotPositiveDefinite {
-                iteration: k,
-                stage,
-            })
-        }
-        None => {}
+    if let Some(e) = bad {
+        return Err(e.into_solver_error(k));
     }
     if terminal {
         cost.terminal_quadratic(&x[n], &mut lq.terminal);
@@ -1045,25 +1050,276 @@ where
     Ok(())
 }
 
-/// Calls `f(n, &mut a[n], &mut b[n])` for every stage n, in the pool if there is one.
-pub(crate) fn for_each_pair<A: Send, B: Send>(
+/// Why the linearisation of a stage failed, ordered as [`approximate`] reports them: any non-finite
+/// sensitivity first (it checks all of them before any cost model), then the lowest stage's cost model,
+/// then the terminal one. Each carries its stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum LinearisationError {
+    Sensitivities(usize),
+    Cost(usize, CostError),
+    Terminal(usize),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum CostError {
+    NonFinite,
+    RNotPositiveDefinite,
+}
+
+impl LinearisationError {
+    fn into_solver_error(self, iteration: usize) -> SolverError {
+        match self {
+            LinearisationError::Sensitivities(stage) => {
+                SolverError::NonFiniteRollout { iteration, stage }
+            }
+            LinearisationError::Cost(stage, CostError::NonFinite)
+            | LinearisationError::Terminal(stage) => {
+                SolverError::NonFiniteCost { iteration, stage }
+            }
+            LinearisationError::Cost(stage, CostError::RNotPositiveDefinite) => {
+                SolverError::RNotPositiveDefinite { iteration, stage }
+            }
+        }
+    }
+}
+
+/// The Gauss-Newton model of stage n's cost, checked: finite, and R_n positive definite.
+fn checked_stage_quadratic<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
+    cost: &C,
+    n: usize,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    m: &mut StageQuadratic<NX, NU>,
+) -> Option<CostError> {
+    cost.stage_quadratic(n, x, u, m);
+    let finite = m.q.is_finite()
+        && all_finite(&m.q_x)
+        && all_finite(&m.q_u)
+        && all_finite(&m.hess_xx)
+        && all_finite(&m.hess_uu)
+        && all_finite(&m.hess_ux);
+    if !finite {
+        Some(CostError::NonFinite)
+    } else if m.hess_uu.cholesky().is_none() {
+        Some(CostError::RNotPositiveDefinite)
+    } else {
+        None
+    }
+}
+
+/// Stages per block of [`linearise_and_sweep`]: the unit of work handed out, small so that the
+/// pipeline fills and drains quickly (one block linearised before the sweep can start, the last
+/// blocks swept after the linearisation has ended), large enough that the lock and hand-off per
+/// block cost little against a block's work (tens of microseconds at HyQ's size).
+const PIPELINE_BLOCK: usize = 4;
+
+/// One block of stages, `lo..lo + a.len()`: its slots, written by the thread that linearises it and
+/// then handed to the sweeping thread.
+struct Block<'a, const NX: usize, const NU: usize> {
+    lo: usize,
+    a: &'a mut [SMatrix<f64, NX, NX>],
+    b: &'a mut [SMatrix<f64, NX, NU>],
+    m: &'a mut [StageQuadratic<NX, NU>],
+}
+
+/// What the pipeline's threads share: the blocks not yet claimed (last stages first), the
+/// linearised blocks not yet swept (by index from the end) and the first error seen.
+struct Pipeline<'a, I, const NX: usize, const NU: usize> {
+    queue: I,
+    done: Vec<Option<Block<'a, NX, NU>>>,
+    error: Option<LinearisationError>,
+}
+
+/// Sensitivities, cost models and the Riccati backward sweep of all stages, overlapped. The sweep is
+/// serial and needs of stage n only S_{n+1} and stage n's models, so it can run as soon as the stages
+/// after n are linearised: the horizon is cut into blocks of [`PIPELINE_BLOCK`] stages, handed out
+/// last first from one queue to every thread of the pool; one thread (the caller's) also sweeps,
+/// taking the next block in sweep order whenever it is linearised and linearising queued blocks
+/// otherwise. One parallel region per iteration (one wake-up of the pool) instead of three.
+///
+/// Every stage does the same arithmetic as [`approximate`] followed by [`backward_sweep`] (the stage
+/// kernel is [`riccati_stage`], as in [`crate::lq::backward_stages`]), so the results are bit for bit
+/// theirs; errors are reported with the same precedence and stage, a sweep error only once every
+/// stage has been linearised without one.
+fn linearise_and_sweep<D, C, const NX: usize, const NU: usize>(
+    pool: &rayon::ThreadPool,
+    problem: &Problem<D, C, NX, NU>,
+    x: &[SVector<f64, NX>],
+    u: &[SVector<f64, NU>],
+    lq: &mut LqProblem<NX, NU>,
+    sol: &mut LqSolution<NX, NU>,
+    iteration: usize,
+) -> Result<(), SolverError>
+where
+    D: DiscreteDynamics<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    let n = problem.stages;
+    let (dynamics, cost) = (&problem.dynamics, &problem.cost);
+    cost.terminal_quadratic(&x[n], &mut lq.terminal);
+    let t = &lq.terminal;
+    let terminal_error = (!(t.q.is_finite() && all_finite(&t.q_x) && all_finite(&t.hess_xx)))
+        .then_some(LinearisationError::Terminal(n));
+    backward_terminal(lq, sol);
+
+    // Linearises a block (sequentially: blocks are the unit of parallelism); its first error.
+    let linearise = |blk: &mut Block<'_, NX, NU>| {
+        let mut first = None;
+        for (j, ((a, b), m)) in blk
+            .a
+            .iter_mut()
+            .zip(blk.b.iter_mut())
+            .zip(blk.m.iter_mut())
+            .enumerate()
+        {
+            let i = blk.lo + j;
+            dynamics.sensitivities(i, &x[i], &u[i], a, b);
+            let e = if !all_finite(a) || !all_finite(b) {
+                Some(LinearisationError::Sensitivities(i))
+            } else {
+                checked_stage_quadratic(cost, i, &x[i], &u[i], m)
+                    .map(|e| LinearisationError::Cost(i, e))
+            };
+            first = lower(first, e);
+        }
+        first
+    };
+    // Sweeps a block, last stage first (S_{lo + len} is in `sol`); the failing stage.
+    let sweep = |blk: &Block<'_, NX, NU>, d: &[SVector<f64, NX>], sol: &mut LqSolution<NX, NU>| {
+        for j in (0..blk.a.len()).rev() {
+            let i = blk.lo + j;
+            let (hess, hess_next) = sol.value_hess.split_at_mut(i + 1);
+            let (grad, grad_next) = sol.value_grad.split_at_mut(i + 1);
+            let inp = StageInput {
+                a: &blk.a[j],
+                b: &blk.b[j],
+                d: &d[i],
+                cost: &blk.m[j],
+                s_next: &hess_next[0],
+                sv_next: &grad_next[0],
+            };
+            let out = StageOutput {
+                s: &mut hess[i],
+                sv: &mut grad[i],
+                ff: &mut sol.ff[i],
+                gain: &mut sol.gain[i],
+            };
+            let shifted = riccati_stage(&inp, out).map_err(|_| i)?;
+            sol.regularised += shifted as usize;
+        }
+        Ok::<(), usize>(())
+    };
+
+    let LqProblem { a, b, d, stage, .. } = lq;
+    let d = &d[..];
+    // Blocks by index from the end: block k holds stages [n - (k + 1) B, n - k B) (the first one
+    // shorter), so the queue hands them out in sweep order.
+    let blocks = n.div_ceil(PIPELINE_BLOCK);
+    let tail = n - (blocks - 1) * PIPELINE_BLOCK;
+    let (a0, a1) = a.split_at_mut(tail);
+    let (b0, b1) = b.split_at_mut(tail);
+    let (m0, m1) = stage.split_at_mut(tail);
+    let queue = std::iter::once((0, a0, b0, m0))
+        .chain(
+            a1.chunks_mut(PIPELINE_BLOCK)
+                .zip(b1.chunks_mut(PIPELINE_BLOCK))
+                .zip(m1.chunks_mut(PIPELINE_BLOCK))
+                .enumerate()
+                .map(move |(k, ((a, b), m))| (tail + k * PIPELINE_BLOCK, a, b, m)),
+        )
+        .rev()
+        .enumerate()
+        .map(|(k, (lo, a, b, m))| (k, Block { lo, a, b, m }));
+    let shared = std::sync::Mutex::new(Pipeline {
+        queue,
+        done: (0..blocks).map(|_| None).collect(),
+        error: None,
+    });
+    let ready = std::sync::Condvar::new();
+    let lock = || shared.lock().unwrap_or_else(|e| e.into_inner());
+    // Claims, linearises and hands over blocks until the queue is empty.
+    let work = || loop {
+        let Some((k, mut blk)) = lock().queue.next() else {
+            return;
+        };
+        let e = linearise(&mut blk);
+        let mut g = lock();
+        g.error = lower(g.error, e);
+        g.done[k] = Some(blk);
+        drop(g);
+        ready.notify_one();
+    };
+    let mut swept = Ok(());
+    pool.install(|| {
+        rayon::scope(|scope| {
+            for _ in 1..pool.current_num_threads() {
+                scope.spawn(|_| work());
+            }
+            // The sweeping thread: next block in sweep order if it is linearised, else a queued block,
+            // else wait for the thread that is linearising the next one.
+            let mut next = 0;
+            let mut g = lock();
+            while next < blocks {
+                if let Some(blk) = g.done[next].take() {
+                    let go = g.error.is_none() && swept.is_ok();
+                    drop(g);
+                    if go {
+                        swept = sweep(&blk, d, sol);
+                    }
+                    next += 1;
+                    g = lock();
+                } else if let Some((k, mut blk)) = g.queue.next() {
+                    drop(g);
+                    let e = linearise(&mut blk);
+                    g = lock();
+                    g.error = lower(g.error, e);
+                    g.done[k] = Some(blk);
+                } else {
+                    g = ready.wait(g).unwrap_or_else(|e| e.into_inner());
+                }
+            }
+        })
+    });
+    let error = shared.into_inner().unwrap_or_else(|e| e.into_inner()).error;
+    if let Some(e) = lower(error, terminal_error) {
+        return Err(e.into_solver_error(iteration));
+    }
+    swept.map_err(|stage| SolverError::NonFiniteCost { iteration, stage })
+}
+
+/// The lower of two errors, if any.
+fn lower(
+    e: Option<LinearisationError>,
+    f: Option<LinearisationError>,
+) -> Option<LinearisationError> {
+    match (e, f) {
+        (Some(e), Some(f)) => Some(e.min(f)),
+        (e, f) => e.or(f),
+    }
+}
+
+/// Calls `f(n, &mut a[n], &mut b[n])` for every stage n, in the pool if there is one, and returns the
+/// least of the values it reports (independent of the order of evaluation).
+fn min_over_pair<A: Send, B: Send, K: Ord + Send>(
     pool: Option<&rayon::ThreadPool>,
     a: &mut [A],
     b: &mut [B],
-    f: impl Fn(usize, &mut A, &mut B) + Sync + Send,
-) {
+    f: impl Fn(usize, &mut A, &mut B) -> Option<K> + Sync + Send,
+) -> Option<K> {
     match pool {
         Some(pool) => pool.install(|| {
             a.par_iter_mut()
                 .zip(b.par_iter_mut())
                 .enumerate()
-                .for_each(|(i, (a, b))| f(i, a, b))
+                .filter_map(|(i, (a, b))| f(i, a, b))
+                .min()
         }),
         None => a
             .iter_mut()
             .zip(b.iter_mut())
             .enumerate()
-            .for_each(|(i, (a, b))| f(i, a, b)),
+            .filter_map(|(i, (a, b))| f(i, a, b))
+            .min(),
     }
 }
 
@@ -1129,5 +1385,232 @@ fn min_over_intervals<const NX: usize, const NU: usize>(
             .enumerate()
             .filter_map(|(i, ((xs, us), ds))| run(xs, us, ds, offset + i * len))
             .min(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cost::{QuadraticTrackingCost, TerminalQuadratic};
+    use crate::dynamics::ContinuousModel;
+    use crate::integrator::{Integrated, IntegratorSettings};
+
+    /// x = (angle, rate), u = torque.
+    struct Pendulum;
+
+    impl ContinuousModel<2, 1> for Pendulum {
+        fn f(&self, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> SVector<f64, 2> {
+            SVector::from([x[1], -9.81 * x[0].sin() - 0.2 * x[1] + u[0]])
+        }
+        fn f_jac(
+            &self,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            a_c: &mut SMatrix<f64, 2, 2>,
+            b_c: &mut SMatrix<f64, 2, 1>,
+        ) -> SVector<f64, 2> {
+            *a_c = SMatrix::<f64, 2, 2>::new(0.0, 1.0, -9.81 * x[0].cos(), -0.2);
+            *b_c = SMatrix::<f64, 2, 1>::new(0.0, 1.0);
+            self.f(x, u)
+        }
+    }
+
+    /// The pendulum with NaN sensitivities at the stages in `bad` (its steps stay finite).
+    struct BadSensitivities {
+        inner: Integrated<Pendulum>,
+        bad: Vec<usize>,
+    }
+
+    impl DiscreteDynamics<2, 1> for BadSensitivities {
+        fn step(&self, n: usize, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> SVector<f64, 2> {
+            self.inner.step(n, x, u)
+        }
+        fn step_with_sensitivities(
+            &self,
+            n: usize,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            a: &mut SMatrix<f64, 2, 2>,
+            b: &mut SMatrix<f64, 2, 1>,
+        ) -> SVector<f64, 2> {
+            let next = self.inner.step_with_sensitivities(n, x, u, a, b);
+            if self.bad.contains(&n) {
+                a[(1, 0)] = f64::NAN;
+            }
+            next
+        }
+    }
+
+    /// A tracking cost whose Gauss-Newton model is NaN at the stages in `bad` (its values stay finite).
+    struct BadModels {
+        inner: QuadraticTrackingCost<2, 1>,
+        bad: Vec<usize>,
+    }
+
+    impl Cost<2, 1> for BadModels {
+        fn stage(&self, n: usize, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> f64 {
+            self.inner.stage(n, x, u)
+        }
+        fn stage_quadratic(
+            &self,
+            n: usize,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            out: &mut StageQuadratic<2, 1>,
+        ) {
+            self.inner.stage_quadratic(n, x, u, out);
+            if self.bad.contains(&n) {
+                out.q_x[0] = f64::NAN;
+            }
+        }
+        fn terminal(&self, x: &SVector<f64, 2>) -> f64 {
+            self.inner.terminal(x)
+        }
+        fn terminal_quadratic(&self, x: &SVector<f64, 2>, out: &mut TerminalQuadratic<2>) {
+            self.inner.terminal_quadratic(x, out)
+        }
+    }
+
+    fn swing_up(
+        stages: usize,
+        bad_sens: Vec<usize>,
+        bad_models: Vec<usize>,
+    ) -> (
+        Problem<BadSensitivities, BadModels, 2, 1>,
+        InitialGuess<2, 1>,
+    ) {
+        let dt = 0.05;
+        let cost = QuadraticTrackingCost::time_invariant(
+            stages,
+            dt,
+            SVector::zeros(),
+            SVector::zeros(),
+            SMatrix::identity(),
+            SMatrix::from([[0.1]]),
+            SVector::from([std::f64::consts::PI, 0.0]),
+            SMatrix::identity() * 50.0,
+        )
+        .unwrap();
+        let problem = Problem {
+            dynamics: BadSensitivities {
+                inner: Integrated::new(Pendulum, IntegratorSettings::rk4(dt)).unwrap(),
+                bad: bad_sens,
+            },
+            cost: BadModels {
+                inner: cost,
+                bad: bad_models,
+            },
+            x0: SVector::from([0.1, 0.0]),
+            stages,
+        };
+        let guess = InitialGuess {
+            x: (0..=stages)
+                .map(|k| SVector::from([0.1 + 3.0 * k as f64 / stages as f64, 0.5]))
+                .collect(),
+            u: vec![SVector::from([0.3]); stages],
+            feedback: None,
+        };
+        (problem, guess)
+    }
+
+    fn settings(threads: usize, overlap_backward: bool) -> Settings {
+        Settings {
+            variant: Variant::ilqr_gnms(3),
+            max_iterations: 4,
+            threads,
+            overlap_backward,
+            ..Settings::default()
+        }
+    }
+
+    /// Everything an iteration leaves behind, as bits.
+    fn fingerprint(s: &Solver<BadSensitivities, BadModels, 2, 1>) -> Vec<u64> {
+        let sol = s.lq_solution();
+        let mut v: Vec<u64> = Vec::new();
+        v.extend(s.x().iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
+        v.extend(s.u().iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
+        v.extend(sol.gain.iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
+        v.extend(sol.ff.iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
+        v.extend(
+            sol.value_hess
+                .iter()
+                .flat_map(|x| x.iter().map(|e| e.to_bits())),
+        );
+        v.extend(
+            sol.value_grad
+                .iter()
+                .flat_map(|x| x.iter().map(|e| e.to_bits())),
+        );
+        v.push(sol.regularised as u64);
+        v
+    }
+
+    #[test]
+    fn overlapped_sweep_gives_the_sequential_phases_bit_for_bit() {
+        // Horizons below one block, at a block multiple, and with a partial first block.
+        for stages in [3, 4, 16, 37, 130] {
+            let run = |threads, overlap| {
+                let (p, guess) = swing_up(stages, vec![], vec![]);
+                let mut s = Solver::new(p, settings(threads, overlap)).unwrap();
+                s.initialize(&guess).unwrap();
+                let mut prints = Vec::new();
+                for _ in 0..3 {
+                    let out = s.iterate().unwrap();
+                    assert!(matches!(out, IterationOutcome::Continue(_)), "{out:?}");
+                    prints.push(fingerprint(&s));
+                }
+                prints
+            };
+            let sequential = run(1, true);
+            assert_eq!(
+                sequential,
+                run(2, true),
+                "N = {stages}, 2 threads overlapped"
+            );
+            assert_eq!(
+                sequential,
+                run(3, true),
+                "N = {stages}, 3 threads overlapped"
+            );
+            assert_eq!(
+                sequential,
+                run(2, false),
+                "N = {stages}, 2 threads in phases"
+            );
+        }
+    }
+
+    #[test]
+    fn overlapped_sweep_reports_the_sequential_error() {
+        // (bad sensitivities, bad cost models): non-finite sensitivities anywhere come first, then
+        // the lowest bad cost model, whichever block it sits in.
+        for (bad_sens, bad_models) in [
+            (vec![], vec![90, 7]),
+            (vec![], vec![120]),
+            (vec![100], vec![3]),
+            (vec![64, 2], vec![]),
+        ] {
+            let error = |threads, overlap| {
+                let (p, guess) = swing_up(130, bad_sens.clone(), bad_models.clone());
+                let mut s = Solver::new(p, settings(threads, overlap)).unwrap();
+                s.initialize(&guess).unwrap();
+                s.iterate().unwrap_err()
+            };
+            let sequential = error(1, true);
+            let expected = match (bad_sens.iter().min(), bad_models.iter().min()) {
+                (Some(&stage), _) => SolverError::NonFiniteRollout {
+                    iteration: 1,
+                    stage,
+                },
+                (None, Some(&stage)) => SolverError::NonFiniteCost {
+                    iteration: 1,
+                    stage,
+                },
+                (None, None) => unreachable!("every case has a bad stage"),
+            };
+            assert_eq!(sequential, expected);
+            assert_eq!(error(2, true), expected, "{bad_sens:?} {bad_models:?}");
+            assert_eq!(error(2, false), expected, "{bad_sens:?} {bad_models:?}");
+        }
     }
 }

@@ -2,10 +2,11 @@
 //! the generated HyQ model and the trot problem of `gnms::paper::trot` (dt = 4 ms):
 //!
 //! - `iteration_ms`: one iteration of iLQR-GNMS(M) (M = [`INTERVALS`]) at N = 125 on 2 threads, with
-//!   backtracking line search, for each discretisation [`Mode`]: RK4 and explicit Euler with exact
-//!   sensitivities, and the toolbox's default, RK4 states with backward-Euler sensitivities
-//!   A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per stage). Each scheme uses the fewest sub-steps
-//!   (1, 2, 4, ...) for which the trot problem's PD-rollout guess stays finite. Each sample
+//!   for each discretisation [`Mode`]: RK4 and explicit Euler with exact sensitivities, each with the
+//!   fewest sub-steps (1, 2, 4, ...) for which the trot problem's PD-rollout guess stays finite, and
+//!   backtracking line search; and the NMPC experiment's controller model, backward-Euler
+//!   sensitivities A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per stage) with 3 RK4 sub-steps
+//!   for the state, full steps (the cheapest setting that keeps the closed-loop trot up). Each sample
 //!   re-initialises the solver from the guess and times the first iteration (median and 90th
 //!   percentile); `phases_ms` splits the median sample into the solver's phases;
 //! - `per_stage_us`: the cheapest mode's iteration time divided by N, for N from 100 to 10000
@@ -20,6 +21,7 @@
 
 use super::CliResult;
 use gnms::generated::hyq::{self, HyqModel};
+use gnms::paper::fig7::Fig7Config;
 use gnms::paper::trot::{self, pd_rollout, TrotConfig, NU, NX};
 use gnms::solver::{
     Integrated, IntegratorSettings, IterationOutcome, IterationRecord, LineSearch, Problem, Scheme,
@@ -30,8 +32,9 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
 
-/// Shooting intervals of the timed iLQR-GNMS(M) (N = 125: intervals of 25 stages).
-const INTERVALS: usize = 5;
+/// Shooting intervals of the timed iLQR-GNMS(M): 25 at N = 125 (intervals of 5 stages), the
+/// iLQR-GNMS(25) of the NMPC experiment (`gnms paper fig7`).
+const INTERVALS: usize = 25;
 /// Control interval of issue 6.
 const DT: f64 = 0.004;
 
@@ -53,12 +56,18 @@ pub struct BenchArgs {
     /// Solver threads of `--repeat`.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
+    /// `--repeat` with the sensitivities, cost models and backward sweep one after the other
+    /// (`Settings::overlap_backward` off).
+    #[arg(long)]
+    pub sequential_phases: bool,
 }
 
 #[derive(Debug, serde::Serialize)]
 struct Quantiles {
     median: f64,
     p90: f64,
+    /// The fastest sample: the least disturbed by other processes on a shared machine.
+    min: f64,
 }
 
 /// The median of each phase over the samples of one mode (ms); `other` is the rest of the iteration
@@ -68,6 +77,8 @@ struct Phases {
     sensitivities: f64,
     quadratisation: f64,
     backward: f64,
+    /// The three above when they overlap (2 threads); they are then zero.
+    overlapped: f64,
     forward: f64,
     rollout: f64,
     line_search: f64,
@@ -103,6 +114,10 @@ struct Report {
     /// Heap memory of the solver's workspace and the tracking cost, per stage (bytes).
     memory_per_stage_bytes: f64,
     riccati_stage_us: f64,
+    /// The scaling mode's 2-thread iteration with the phases in sequence and with the backward
+    /// sweep overlapped (A/B pair, medians).
+    sequential_phases_ms_2t: f64,
+    overlapped_ms_2t: f64,
     rollout_sensitivity_ms_1t: f64,
     rollout_sensitivity_ms_2t: f64,
     /// The paper's best NMPC rate on HyQ (103 Hz).
@@ -215,19 +230,26 @@ fn problem(
     Ok((p, guess))
 }
 
-/// The solver of `mode` over N stages and its guess.
+/// A solver and its guess.
 type Bench = (
     Solver<Integrated<HyqModel>, gnms::solver::QuadraticTrackingCost<NX, NU>, NX, NU>,
     gnms::solver::InitialGuess<NX, NU>,
 );
 
-fn solver(stages: usize, mode: Mode, threads: usize) -> Result<Bench, Box<dyn std::error::Error>> {
+/// The solver of `mode` over N stages and its guess; `overlap`: [`Settings::overlap_backward`].
+fn solver(
+    stages: usize,
+    mode: Mode,
+    threads: usize,
+    overlap: bool,
+) -> Result<Bench, Box<dyn std::error::Error>> {
     let (p, guess) = problem(stages, mode)?;
     let settings = Settings {
         variant: Variant::ilqr_gnms(INTERVALS.min(stages)),
         max_iterations: 1,
         line_search: mode.line_search,
         threads,
+        overlap_backward: overlap,
         ..Settings::default()
     };
     Ok((Solver::new(p, settings)?, guess))
@@ -251,7 +273,7 @@ fn iterations(
     threads: usize,
     samples: usize,
 ) -> Result<Vec<IterationRecord>, Box<dyn std::error::Error>> {
-    let mut b = solver(stages, mode, threads)?;
+    let mut b = solver(stages, mode, threads, true)?;
     first_iteration(&mut b)?;
     (0..samples).map(|_| first_iteration(&mut b)).collect()
 }
@@ -266,6 +288,7 @@ fn phases(recs: &[IterationRecord]) -> Phases {
         sensitivities: t.sensitivities_ms,
         quadratisation: t.quadratisation_ms,
         backward: t.backward_ms,
+        overlapped: t.overlapped_ms,
         forward: t.forward_ms,
         rollout: t.rollout_ms,
         line_search: t.line_search_ms,
@@ -273,6 +296,7 @@ fn phases(recs: &[IterationRecord]) -> Phases {
             - t.sensitivities_ms
             - t.quadratisation_ms
             - t.backward_ms
+            - t.overlapped_ms
             - t.forward_ms
             - t.line_search_ms,
         trials: r.line_search_trials,
@@ -288,8 +312,10 @@ fn load_average() -> Option<f64> {
         .ok()
 }
 
-/// The cheapest stable discretisation of each scheme over the timed horizon, and the toolbox's
-/// default on RK4's: `[euler exact, rk4 exact, backward-euler rk4]`.
+/// The cheapest stable discretisation of each scheme with exact sensitivities over the timed
+/// horizon, and the NMPC experiment's controller model (`Fig7Config::default()`: backward-Euler
+/// sensitivities with 3 RK4 sub-steps, the cheapest setting with which the closed-loop trot stays
+/// up): `[euler exact, rk4 exact, backward-euler rk4]`.
 fn modes() -> Result<[Mode; 3], Box<dyn std::error::Error>> {
     let cheapest = |scheme| {
         SUBSTEPS
@@ -305,15 +331,18 @@ fn modes() -> Result<[Mode; 3], Box<dyn std::error::Error>> {
     };
     let euler = cheapest(Scheme::Euler)?;
     let rk4 = cheapest(Scheme::Rk4)?;
+    let fig7 = Fig7Config::default();
     let backward = Mode {
-        sensitivity: Sensitivity::BackwardEulerApprox,
+        scheme: Scheme::Rk4,
+        substeps: fig7.substeps,
+        sensitivity: fig7.sensitivity,
         line_search: LineSearch::FullStep,
-        ..rk4
     };
+    problem(125, backward)?;
     Ok([euler, rk4, backward])
 }
 
-fn repeat(mode: &str, seconds: f64, threads: usize) -> CliResult {
+fn repeat(mode: &str, seconds: f64, threads: usize, overlap: bool) -> CliResult {
     let [euler, rk4, backward] = modes()?;
     let mode = match mode {
         "euler" => euler,
@@ -321,19 +350,25 @@ fn repeat(mode: &str, seconds: f64, threads: usize) -> CliResult {
         "backward-euler" => backward,
         other => return Err(format!("unknown mode {other}: euler, rk4 or backward-euler").into()),
     };
-    let mut b = solver(125, mode, threads)?;
+    let mut b = solver(125, mode, threads, overlap)?;
     first_iteration(&mut b)?;
     let start = Instant::now();
     let mut recs = Vec::new();
-    while start.elapsed().as_secs_f64() < seconds {
+    // At least one sample, however short the duration.
+    loop {
         recs.push(first_iteration(&mut b)?);
+        if start.elapsed().as_secs_f64() >= seconds {
+            break;
+        }
     }
     let times: Vec<f64> = recs.iter().map(|r| r.time_ms).collect();
     let p = phases(&recs);
     println!(
-        "{}, {threads} thread(s), {} iterations: median {:.3} ms, p90 {:.3} ms; median sample: {p:?}",
+        "{}, {threads} thread(s), {} iterations: min {:.3} ms, p10 {:.3} ms, median {:.3} ms, p90 {:.3} ms; median sample: {p:?}",
         mode.name(),
         recs.len(),
+        quantile(&times, 0.0),
+        quantile(&times, 0.1),
         quantile(&times, 0.5),
         quantile(&times, 0.9)
     );
@@ -342,7 +377,7 @@ fn repeat(mode: &str, seconds: f64, threads: usize) -> CliResult {
 
 pub fn run(args: BenchArgs) -> CliResult {
     if let Some(mode) = &args.repeat {
-        return repeat(mode, args.seconds, args.threads);
+        return repeat(mode, args.seconds, args.threads, !args.sequential_phases);
     }
     let quick = args.quick;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -376,29 +411,39 @@ pub fn run(args: BenchArgs) -> CliResult {
             Quantiles {
                 median: quantile(&t, 0.5),
                 p90: quantile(&t, 0.9),
+                min: quantile(&t, 0.0),
             },
         );
         phases_ms.insert(mode.name(), phases(&recs));
     }
 
-    // Rollout and sensitivity phases, 1 vs 2 threads, as A/B pairs of samples taken alternately so
-    // that a change of the machine's load hits both; backward sweep rate.
-    let mut one = solver(125, scaling, 1)?;
-    let mut two = solver(125, scaling, 2)?;
-    first_iteration(&mut one)?;
-    first_iteration(&mut two)?;
+    // Rollout and sensitivity phases, 1 vs 2 threads (phases in sequence, so that they are timed
+    // apart), and the 2-thread iteration with and without the overlapped backward sweep: samples
+    // taken in turn, so that a change of the machine's load hits all three; backward sweep rate.
+    let mut one = solver(125, scaling, 1, false)?;
+    let mut two = solver(125, scaling, 2, false)?;
+    let mut two_overlap = solver(125, scaling, 2, true)?;
+    for b in [&mut one, &mut two, &mut two_overlap] {
+        first_iteration(b)?;
+    }
     let (mut roll1, mut roll2, mut back) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut sequential_2t, mut overlapped_2t) = (Vec::new(), Vec::new());
     let phase = |r: &IterationRecord| r.times.sensitivities_ms + r.times.rollout_ms;
     for _ in 0..samples {
         let r = first_iteration(&mut one)?;
         roll1.push(phase(&r));
         back.push(r.times.backward_ms);
-        roll2.push(phase(&first_iteration(&mut two)?));
+        let r = first_iteration(&mut two)?;
+        roll2.push(phase(&r));
+        sequential_2t.push(r.time_ms);
+        overlapped_2t.push(first_iteration(&mut two_overlap)?.time_ms);
     }
-    drop((one, two));
+    drop((one, two, two_overlap));
     let (roll1, roll2) = (quantile(&roll1, 0.5), quantile(&roll2, 0.5));
     let riccati_stage_us = quantile(&back, 0.5) * 1e3 / 125.0;
     let riccati_gflops = riccati_stage_flops(NX, NU) / (riccati_stage_us * 1e3);
+    let sequential_phases_ms = quantile(&sequential_2t, 0.5);
+    let overlapped_ms = quantile(&overlapped_2t, 0.5);
 
     // Plain SMatrix 36x36 product.
     let ma = SMatrix::<f64, NX, NX>::from_fn(|i, j| ((i * 7 + j * 3) % 11) as f64 * 0.1);
@@ -429,7 +474,7 @@ pub fn run(args: BenchArgs) -> CliResult {
             (n, false) if n >= 1000 => 15,
             (_, false) => 60,
         };
-        let mut b = solver(n, scaling, 2)?;
+        let mut b = solver(n, scaling, 2, true)?;
         memory_per_stage_bytes =
             (b.0.heap_bytes() + b.0.problem().cost.heap_bytes()) as f64 / n as f64;
         first_iteration(&mut b)?;
@@ -465,6 +510,8 @@ pub fn run(args: BenchArgs) -> CliResult {
         per_stage_trials,
         memory_per_stage_bytes,
         riccati_stage_us,
+        sequential_phases_ms_2t: sequential_phases_ms,
+        overlapped_ms_2t: overlapped_ms,
         rollout_sensitivity_ms_1t: roll1,
         rollout_sensitivity_ms_2t: roll2,
         paper_rate_hz: 103.0,
@@ -498,12 +545,12 @@ fn table(r: &Report) -> String {
     for (mode, q) in &r.iteration_ms {
         let p = &r.phases_ms[mode];
         s += &format!(
-            "  iteration N=125, 2 threads, {mode:<22} median {:7.3} ms  p90 {:7.3} ms  ({:.0} Hz = {:.1}x the paper's {} Hz)\n",
-            q.median, q.p90, r.iteration_rate_hz[mode], r.iteration_rate_hz[mode] / r.paper_rate_hz, r.paper_rate_hz
+            "  iteration N=125, 2 threads, {mode:<22} median {:7.3} ms  p90 {:7.3} ms  min {:7.3} ms  ({:.0} Hz = {:.1}x the paper's {} Hz)\n",
+            q.median, q.p90, q.min, r.iteration_rate_hz[mode], r.iteration_rate_hz[mode] / r.paper_rate_hz, r.paper_rate_hz
         );
         s += &format!(
-            "      phases: sensitivities {:.3}, cost models {:.3}, backward {:.3}, forward {:.3}, line search {:.3} ({} trials, rollouts {:.3}), other {:.3} ms\n",
-            p.sensitivities, p.quadratisation, p.backward, p.forward, p.line_search, p.trials, p.rollout, p.other
+            "      phases: sensitivities + cost models + backward {:.3} (overlapped) / {:.3} + {:.3} + {:.3}, forward {:.3}, line search {:.3} ({} trials, rollouts {:.3}), other {:.3} ms\n",
+            p.overlapped, p.sensitivities, p.quadratisation, p.backward, p.forward, p.line_search, p.trials, p.rollout, p.other
         );
     }
     for (n, v) in &r.per_stage_us {
@@ -528,6 +575,13 @@ fn table(r: &Report) -> String {
         r.rollout_sensitivity_ms_1t,
         r.rollout_sensitivity_ms_2t,
         r.rollout_speedup_2t,
+        r.scaling_mode
+    );
+    s += &format!(
+        "  2 threads, phases in sequence / backward sweep overlapped {:.3} / {:.3} ms = {:.2}x ({})\n",
+        r.sequential_phases_ms_2t,
+        r.overlapped_ms_2t,
+        r.sequential_phases_ms_2t / r.overlapped_ms_2t,
         r.scaling_mode
     );
     s += &format!(
