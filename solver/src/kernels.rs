@@ -407,13 +407,14 @@ impl<const NX: usize, const NU: usize> StageWork<NX, NU> {
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
 fn sym_mirror_upper<const N: usize>(c: &mut [[f64; N]; N], q: &[[f64; N]; N]) {
+    // Two passes, each writing contiguous columns (so LLVM vectorises them, the strided side as
+    // gathers); as one pass writing both (i, j) and (j, i) it stayed scalar.
     for j in 0..N {
         for i in 0..j {
-            let v = c[j][i] + 0.5 * (q[i][j] - q[j][i]);
-            c[j][i] = v;
-            c[i][j] = v;
+            c[j][i] += 0.5 * (q[i][j] - q[j][i]);
         }
     }
+    mirror_upper(c);
 }
 
 /// Copies the upper triangle of a square matrix onto its lower triangle.
