@@ -315,7 +315,7 @@ pub fn perturbed_run<M: ContinuousModel<NX, NU> + Clone>(
     }
     let iterations = du.len();
     let last = du.last().copied().unwrap_or(0.0);
-    if !(last <= SETTLED * largest) {
+    if last > SETTLED * largest {
         return Ok(unstable(iterations));
     }
     let u_star = &us[iterations];
