@@ -1,10 +1,13 @@
 //! HyQ (36 states, 12 torques, soft contacts) generated code against the alternatives, at the trot
 //! problem's standing posture with the feet at the ground:
 //!
-//! - `hyq/f`: generated `f` (traced through ABA) vs the generic f64 code;
+//! - `hyq/f`: generated `f` (traced through the inverse-dynamics route) vs the generic f64 code
+//!   (ABA);
 //! - `hyq/jac`: f + A_c + B_c: generated (traced through the inverse-dynamics route) vs the same
 //!   route at run time on `Dual<f64>` (`Robot::eval_jacobians_with`) vs central differences of the
 //!   generic f64 model (2 (NX + NU) evaluations);
+//! - in both, `generated_portable`: the generated code's instance without fused multiply-adds (what
+//!   a CPU without FMA runs; `generated` picks the FMA instance at run time where it can);
 //! - `hyq/step`: one interval of dt = 4 ms with exact A_n, B_n, RK4 and explicit Euler, on the
 //!   generated model.
 //!
@@ -129,6 +132,13 @@ fn benches(c: &mut Criterion) {
     g.bench_function("generated", |b| {
         b.iter(|| gen.f(black_box(&x), black_box(&u)))
     });
+    g.bench_function("generated_portable", |b| {
+        b.iter(|| {
+            let mut xdot = [0.0; NX];
+            hyq::f_plain(&black_box(x).data.0[0], &black_box(u).data.0[0], &mut xdot);
+            xdot
+        })
+    });
     g.bench_function("generic_f64", |b| {
         b.iter(|| runtime.f(black_box(&x), black_box(&u)))
     });
@@ -138,6 +148,19 @@ fn benches(c: &mut Criterion) {
     let (mut a, mut bm) = (SMatrix::zeros(), SMatrix::zeros());
     g.bench_function("generated", |b| {
         b.iter(|| gen.f_jac(black_box(&x), black_box(&u), &mut a, &mut bm))
+    });
+    g.bench_function("generated_portable", |b| {
+        b.iter(|| {
+            let mut xdot = [0.0; NX];
+            hyq::f_jac_plain(
+                &black_box(x).data.0[0],
+                &black_box(u).data.0[0],
+                &mut xdot,
+                &mut a.data.0,
+                &mut bm.data.0,
+            );
+            xdot
+        })
     });
     g.bench_function("runtime_dual_rnea", |b| {
         b.iter(|| runtime.f_jac(black_box(&x), black_box(&u), &mut a, &mut bm))
