@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Time Pinocchio's dynamics for HyQ on a free-flyer root, one thread.
 
-The reference number for the performance goal of issue 4: gnms's generated HyQ f + A_c + B_c
-must beat Pinocchio's analytical ABA derivatives (`computeABADerivatives` plus `aba`).
+The reference number for the performance goals of issues 4 and 6: gnms's generated HyQ
+f + A_c + B_c must beat Pinocchio's analytical ABA derivatives (`computeABADerivatives` plus
+`aba`), and issue 6 asks for at most half their time, measured in the same session.
 
 Each function is called in a tight Python loop of `--inner` calls over a small pool of
 random states; the time per call is the median over `--repeats` such loops. The Python call
@@ -12,6 +13,10 @@ be shared: the minimum over repeats (`*_min_us`) is the least disturbed figure.
 
 Usage (from the repository root):
     OMP_NUM_THREADS=1 taskset -c 0 python3 tools/reference/pinocchio_timing.py [--json out.json]
+
+On a machine shared with other work, many short loops (`--inner 200 --repeats 300`, no taskset,
+which would share one core with the load) give a stable minimum; compare it with the minimum of
+the generated code's timing taken the same way (the committed json was measured so, load 4.2).
 """
 
 import argparse
