@@ -85,10 +85,11 @@ pub struct Settings {
     pub threads: usize,
     /// Keep a copy of (x, u, d) after every iteration in [`SolveResult::iterates`] (for plots).
     pub store_iterates: bool,
-    /// With more than one thread, run the Riccati backward sweep of each block of stages while the
-    /// other threads linearise the block before it (see [`linearise_and_sweep`]): the sweep is
-    /// serial, so otherwise the other threads idle through it. Same arithmetic, same results; off, the
-    /// phases run one after the other and are timed separately.
+    /// Linearise and sweep in blocks of stages from the end (see [`linearise_and_sweep`]): with more
+    /// than one thread the Riccati sweep of each block runs while the other threads linearise the
+    /// blocks before it (the sweep is serial, so otherwise they idle through it); on one thread each
+    /// block is swept while its models are still in cache. Same arithmetic, same results; off, the
+    /// phases run one after the other over the whole horizon and are timed separately.
     #[serde(default = "default_overlap")]
     pub overlap_backward: bool,
 }
@@ -649,13 +650,13 @@ where
         } = self;
         let pool = pool.as_ref();
 
-        match pool.filter(|_| settings.overlap_backward) {
-            Some(pool) => {
+        match settings.overlap_backward {
+            true => {
                 let t = Instant::now();
                 linearise_and_sweep(pool, problem, &ws.x, &ws.u, &mut ws.lq, &mut ws.sol, k)?;
                 times.overlapped_ms = ms(t);
             }
-            None => {
+            false => {
                 approximate(
                     pool,
                     problem,
@@ -1135,14 +1136,15 @@ struct Pipeline<'a, I, const NX: usize, const NU: usize> {
 /// after n are linearised: the horizon is cut into blocks of [`PIPELINE_BLOCK`] stages, handed out
 /// last first from one queue to every thread of the pool; one thread (the caller's) also sweeps,
 /// taking the next block in sweep order whenever it is linearised and linearising queued blocks
-/// otherwise. One parallel region per iteration (one wake-up of the pool) instead of three.
+/// otherwise. One parallel region per iteration (one wake-up of the pool) instead of three. Without
+/// a pool the blocks are linearised and swept in turn, last first.
 ///
 /// Every stage does the same arithmetic as [`approximate`] followed by [`backward_sweep`] (the stage
 /// kernel is [`riccati_stage`], as in [`crate::lq::backward_stages`]), so the results are bit for bit
 /// theirs; errors are reported with the same precedence and stage, a sweep error only once every
 /// stage has been linearised without one.
 fn linearise_and_sweep<D, C, const NX: usize, const NU: usize>(
-    pool: &rayon::ThreadPool,
+    pool: Option<&rayon::ThreadPool>,
     problem: &Problem<D, C, NX, NU>,
     x: &[SVector<f64, NX>],
     u: &[SVector<f64, NU>],
@@ -1230,6 +1232,22 @@ where
         .rev()
         .enumerate()
         .map(|(k, (lo, a, b, m))| (k, Block { lo, a, b, m }));
+    let Some(pool) = pool else {
+        // One thread: each block is swept right after it is linearised, while its models are still
+        // in cache (the phased order streams the whole horizon through memory three times).
+        let mut error = terminal_error;
+        let mut swept = Ok(());
+        for (_, mut blk) in queue {
+            error = lower(error, linearise(&mut blk));
+            if error.is_none() && swept.is_ok() {
+                swept = sweep(&blk, d, sol);
+            }
+        }
+        if let Some(e) = error {
+            return Err(e.into_solver_error(iteration));
+        }
+        return swept.map_err(|stage| SolverError::NonFiniteCost { iteration, stage });
+    };
     let shared = std::sync::Mutex::new(Pipeline {
         queue,
         done: (0..blocks).map(|_| None).collect(),
@@ -1561,7 +1579,8 @@ mod tests {
                 }
                 prints
             };
-            let sequential = run(1, true);
+            let sequential = run(1, false);
+            assert_eq!(sequential, run(1, true), "N = {stages}, 1 thread in blocks");
             assert_eq!(
                 sequential,
                 run(2, true),
@@ -1596,7 +1615,8 @@ mod tests {
                 s.initialize(&guess).unwrap();
                 s.iterate().unwrap_err()
             };
-            let sequential = error(1, true);
+            let sequential = error(1, false);
+            assert_eq!(error(1, true), sequential, "{bad_sens:?} {bad_models:?}");
             let expected = match (bad_sens.iter().min(), bad_models.iter().min()) {
                 (Some(&stage), _) => SolverError::NonFiniteRollout {
                     iteration: 1,

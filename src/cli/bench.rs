@@ -46,7 +46,7 @@ pub struct BenchArgs {
     /// Write the results as JSON to PATH (`-`: standard output, the table then goes to stderr).
     #[arg(long)]
     pub json: Option<String>,
-    /// Only run the N = 125 iteration of this mode (`euler`, `rk4` or `backward-euler`) for
+    /// Only run the iteration of this mode (`euler`, `rk4` or `backward-euler`) for
     /// `--seconds`, then print its median phases: a steady load for `perf record` or callgrind.
     #[arg(long, value_name = "MODE")]
     pub repeat: Option<String>,
@@ -56,6 +56,9 @@ pub struct BenchArgs {
     /// Solver threads of `--repeat`.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
+    /// Horizon N of `--repeat`.
+    #[arg(long, default_value_t = 125)]
+    pub stages: usize,
     /// `--repeat` with the sensitivities, cost models and backward sweep one after the other
     /// (`Settings::overlap_backward` off).
     #[arg(long)]
@@ -111,6 +114,11 @@ struct Report {
     per_stage_samples: BTreeMap<usize, usize>,
     /// Line-search trials of the median sample at each N.
     per_stage_trials: BTreeMap<usize, usize>,
+    /// The fastest sample per stage at each N (2 threads).
+    per_stage_min_us: BTreeMap<usize, f64>,
+    /// CPU time per stage of the same iteration on one thread (Linux `schedstat`; empty elsewhere):
+    /// unlike wall time, not stretched when other processes take the cores.
+    per_stage_cpu_1t_us: BTreeMap<usize, f64>,
     /// Heap memory of the solver's workspace and the tracking cost, per stage (bytes).
     memory_per_stage_bytes: f64,
     riccati_stage_us: f64,
@@ -303,6 +311,16 @@ fn phases(recs: &[IterationRecord]) -> Phases {
     }
 }
 
+/// CPU time of the calling thread in nanoseconds (`/proc/thread-self/schedstat`, Linux).
+fn thread_cpu_ns() -> Option<u64> {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
 fn load_average() -> Option<f64> {
     std::fs::read_to_string("/proc/loadavg")
         .ok()?
@@ -342,7 +360,7 @@ fn modes() -> Result<[Mode; 3], Box<dyn std::error::Error>> {
     Ok([euler, rk4, backward])
 }
 
-fn repeat(mode: &str, seconds: f64, threads: usize, overlap: bool) -> CliResult {
+fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool) -> CliResult {
     let [euler, rk4, backward] = modes()?;
     let mode = match mode {
         "euler" => euler,
@@ -350,7 +368,7 @@ fn repeat(mode: &str, seconds: f64, threads: usize, overlap: bool) -> CliResult 
         "backward-euler" => backward,
         other => return Err(format!("unknown mode {other}: euler, rk4 or backward-euler").into()),
     };
-    let mut b = solver(125, mode, threads, overlap)?;
+    let mut b = solver(stages, mode, threads, overlap)?;
     first_iteration(&mut b)?;
     let start = Instant::now();
     let mut recs = Vec::new();
@@ -364,7 +382,7 @@ fn repeat(mode: &str, seconds: f64, threads: usize, overlap: bool) -> CliResult 
     let times: Vec<f64> = recs.iter().map(|r| r.time_ms).collect();
     let p = phases(&recs);
     println!(
-        "{}, {threads} thread(s), {} iterations: min {:.3} ms, p10 {:.3} ms, median {:.3} ms, p90 {:.3} ms; median sample: {p:?}",
+        "{}, N = {stages}, {threads} thread(s), {} iterations: min {:.3} ms, p10 {:.3} ms, median {:.3} ms, p90 {:.3} ms; median sample: {p:?}",
         mode.name(),
         recs.len(),
         quantile(&times, 0.0),
@@ -377,7 +395,13 @@ fn repeat(mode: &str, seconds: f64, threads: usize, overlap: bool) -> CliResult 
 
 pub fn run(args: BenchArgs) -> CliResult {
     if let Some(mode) = &args.repeat {
-        return repeat(mode, args.seconds, args.threads, !args.sequential_phases);
+        return repeat(
+            mode,
+            args.stages,
+            args.seconds,
+            args.threads,
+            !args.sequential_phases,
+        );
     }
     let quick = args.quick;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -465,6 +489,8 @@ pub fn run(args: BenchArgs) -> CliResult {
     let mut per_stage_us = BTreeMap::new();
     let mut per_stage_samples = BTreeMap::new();
     let mut per_stage_trials = BTreeMap::new();
+    let mut per_stage_min_us = BTreeMap::new();
+    let mut per_stage_cpu_1t_us = BTreeMap::new();
     let mut memory_per_stage_bytes = 0.0;
     for &n in horizons {
         let reps = match (n, quick) {
@@ -483,8 +509,24 @@ pub fn run(args: BenchArgs) -> CliResult {
             .collect::<Result<_, _>>()?;
         let t: Vec<f64> = recs.iter().map(|r| r.time_ms * 1e3 / n as f64).collect();
         per_stage_us.insert(n, quantile(&t, 0.5));
+        per_stage_min_us.insert(n, quantile(&t, 0.0));
         per_stage_samples.insert(n, reps);
         per_stage_trials.insert(n, phases(&recs).trials);
+        drop(b);
+        // CPU time of the same iterations on one thread (no pool, so no idle spinning counted):
+        // what the machine's load cannot stretch.
+        let mut b = solver(n, scaling, 1, true)?;
+        first_iteration(&mut b)?;
+        let mut cpu = 0u64;
+        for _ in 0..reps {
+            b.0.initialize(&b.1)?;
+            let c0 = thread_cpu_ns();
+            b.0.iterate()?;
+            cpu += thread_cpu_ns().zip(c0).map_or(0, |(c1, c0)| c1 - c0);
+        }
+        if cpu > 0 {
+            per_stage_cpu_1t_us.insert(n, cpu as f64 * 1e-3 / (reps * n) as f64);
+        }
     }
 
     let report = Report {
@@ -508,6 +550,8 @@ pub fn run(args: BenchArgs) -> CliResult {
         scaling_mode: scaling.name(),
         per_stage_samples,
         per_stage_trials,
+        per_stage_min_us,
+        per_stage_cpu_1t_us,
         memory_per_stage_bytes,
         riccati_stage_us,
         sequential_phases_ms_2t: sequential_phases_ms,
@@ -554,20 +598,26 @@ fn table(r: &Report) -> String {
         );
     }
     for (n, v) in &r.per_stage_us {
+        let cpu = r
+            .per_stage_cpu_1t_us
+            .get(n)
+            .map_or_else(String::new, |c| format!(", 1 thread CPU {c:.2} us"));
         s += &format!(
-            "  per stage, N = {n:<6} ({}, {} samples, {} trials) {v:8.2} us\n",
-            r.scaling_mode, r.per_stage_samples[n], r.per_stage_trials[n]
+            "  per stage, N = {n:<6} ({}, {} samples, {} trials) median {v:8.2} us, min {:.2} us{cpu}\n",
+            r.scaling_mode, r.per_stage_samples[n], r.per_stage_trials[n], r.per_stage_min_us[n]
         );
     }
-    let (lo, hi) = r
-        .per_stage_us
-        .values()
-        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &v| {
+    let spread = |m: &BTreeMap<usize, f64>| {
+        let (lo, hi) = m.values().fold((f64::INFINITY, 0.0f64), |(lo, hi), &v| {
             (lo.min(v), hi.max(v))
         });
+        (hi / lo - 1.0) * 100.0
+    };
     s += &format!(
-        "  per-stage spread (max/min - 1)    {:8.1} %, memory {:.1} kB per stage\n",
-        (hi / lo - 1.0) * 100.0,
+        "  per-stage spread (max/min - 1)    median {:.1} %, min {:.1} %, 1 thread CPU {:.1} %; memory {:.1} kB per stage\n",
+        spread(&r.per_stage_us),
+        spread(&r.per_stage_min_us),
+        spread(&r.per_stage_cpu_1t_us),
         r.memory_per_stage_bytes / 1e3
     );
     s += &format!(
