@@ -443,7 +443,8 @@ pub fn run(args: BenchArgs) -> CliResult {
 
     // Rollout and sensitivity phases, 1 vs 2 threads (phases in sequence, so that they are timed
     // apart), and the 2-thread iteration with and without the overlapped backward sweep: samples
-    // taken in turn, so that a change of the machine's load hits all three; backward sweep rate.
+    // taken in alternating rounds, so that a change of the machine's load hits all three; backward
+    // sweep rate.
     let mut one = solver(125, scaling, 1, false)?;
     let mut two = solver(125, scaling, 2, false)?;
     let mut two_overlap = solver(125, scaling, 2, true)?;
@@ -453,14 +454,31 @@ pub fn run(args: BenchArgs) -> CliResult {
     let (mut roll1, mut roll2, mut back) = (Vec::new(), Vec::new(), Vec::new());
     let (mut sequential_2t, mut overlapped_2t) = (Vec::new(), Vec::new());
     let phase = |r: &IterationRecord| r.times.sensitivities_ms + r.times.rollout_ms;
-    for _ in 0..samples {
-        let r = first_iteration(&mut one)?;
-        roll1.push(phase(&r));
-        back.push(r.times.backward_ms);
-        let r = first_iteration(&mut two)?;
-        roll2.push(phase(&r));
-        sequential_2t.push(r.time_ms);
-        overlapped_2t.push(first_iteration(&mut two_overlap)?.time_ms);
+    // In rounds of a few samples per solver, the first of each dropped: each solver has its own
+    // pool, and the threads of the one used last keep spinning for a while, taking a core from the
+    // next on this 2-core machine.
+    const ROUND: usize = 5;
+    for _ in 0..samples.div_ceil(ROUND - 1) {
+        for i in 0..ROUND {
+            let r = first_iteration(&mut one)?;
+            if i > 0 {
+                roll1.push(phase(&r));
+                back.push(r.times.backward_ms);
+            }
+        }
+        for i in 0..ROUND {
+            let r = first_iteration(&mut two)?;
+            if i > 0 {
+                roll2.push(phase(&r));
+                sequential_2t.push(r.time_ms);
+            }
+        }
+        for i in 0..ROUND {
+            let r = first_iteration(&mut two_overlap)?;
+            if i > 0 {
+                overlapped_2t.push(r.time_ms);
+            }
+        }
     }
     drop((one, two, two_overlap));
     let (roll1, roll2) = (quantile(&roll1, 0.5), quantile(&roll2, 0.5));
