@@ -6,6 +6,9 @@
 //! interval) from the updated interval start states, open loop with the updated controls or closed loop with
 //! the Riccati feedback, overwriting the states (and closed loop, the controls) inside each interval. Defects
 //! d_n = F(x_n, u_n) - x_{n+1} are then non-zero only at the last stage of each interval but the last one.
+//! By default the first three phases run as one pipeline over blocks of stages from the end, the serial
+//! Riccati sweep of each block overlapping the linearisation of the blocks before it
+//! ([`Settings::overlap_backward`]).
 //!
 //! Determinism: parallel work only ever writes per-stage or per-interval slots; every reduction (cost, defect
 //! sum, merit, norms) is a sequential sum in stage order, so a solve is bit-for-bit identical for every
@@ -85,7 +88,7 @@ pub struct Settings {
     pub threads: usize,
     /// Keep a copy of (x, u, d) after every iteration in [`SolveResult::iterates`] (for plots).
     pub store_iterates: bool,
-    /// Linearise and sweep in blocks of stages from the end (see [`linearise_and_sweep`]): with more
+    /// Linearise and sweep in blocks of 4 stages from the end (`linearise_and_sweep`): with more
     /// than one thread the Riccati sweep of each block runs while the other threads linearise the
     /// blocks before it (the sweep is serial, so otherwise they idle through it); on one thread each
     /// block is swept while its models are still in cache. Same arithmetic, same results; off, the
