@@ -12,6 +12,11 @@
 //! each function small enough for LLVM (whose optimisation time grows faster than linearly in function
 //! size, and whose DWARF emission overflows its stack on ~7,000-statement functions with full debug info),
 //! while the workspace stays limited to the values that actually cross a cut.
+//!
+//! Large straight-line functions run at the rate the CPU fetches their instructions, so emission
+//! shortens them: divisions become products with a shared reciprocal ([`Graph::with_reciprocals`]),
+//! negations fold into their readers and products into multiply-adds ([`Form`]), and a function with
+//! multiply-adds gets a portable and an `avx2,fma` instance chosen at run time (see [`function`]).
 
 use crate::derive::Layout;
 use crate::trace::{Binary, Graph, Node, NodeId, Operand, Unary};
