@@ -126,6 +126,9 @@ struct Report {
     /// sweep overlapped (A/B pair, medians).
     sequential_phases_ms_2t: f64,
     overlapped_ms_2t: f64,
+    /// The same ratio of the fastest samples: what the machine gives when no other process takes a
+    /// core (the median ratio falls towards 1 when one does).
+    rollout_speedup_2t_min: f64,
     rollout_sensitivity_ms_1t: f64,
     rollout_sensitivity_ms_2t: f64,
     /// The paper's best NMPC rate on HyQ (103 Hz).
@@ -288,9 +291,14 @@ fn iterations(
 
 /// The median sample's phase split.
 fn phases(recs: &[IterationRecord]) -> Phases {
+    phases_at(recs, 0.5)
+}
+
+/// The phase split of the sample at quantile `q` of the iteration time.
+fn phases_at(recs: &[IterationRecord], q: f64) -> Phases {
     let mut order: Vec<usize> = (0..recs.len()).collect();
     order.sort_by(|&a, &b| recs[a].time_ms.total_cmp(&recs[b].time_ms));
-    let r = &recs[order[(recs.len() - 1) / 2]];
+    let r = &recs[order[((recs.len() - 1) as f64 * q).round() as usize]];
     let t = r.times;
     Phases {
         sensitivities: t.sensitivities_ms,
@@ -381,8 +389,9 @@ fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool
     }
     let times: Vec<f64> = recs.iter().map(|r| r.time_ms).collect();
     let p = phases(&recs);
+    let fastest = phases_at(&recs, 0.0);
     println!(
-        "{}, N = {stages}, {threads} thread(s), {} iterations: min {:.3} ms, p10 {:.3} ms, median {:.3} ms, p90 {:.3} ms; median sample: {p:?}",
+        "{}, N = {stages}, {threads} thread(s), {} iterations: min {:.3} ms, p10 {:.3} ms, median {:.3} ms, p90 {:.3} ms; median sample: {p:?}; fastest sample: {fastest:?}",
         mode.name(),
         recs.len(),
         quantile(&times, 0.0),
@@ -481,6 +490,7 @@ pub fn run(args: BenchArgs) -> CliResult {
         }
     }
     drop((one, two, two_overlap));
+    let speedup_min = quantile(&roll1, 0.0) / quantile(&roll2, 0.0);
     let (roll1, roll2) = (quantile(&roll1, 0.5), quantile(&roll2, 0.5));
     let riccati_stage_us = quantile(&back, 0.5) * 1e3 / 125.0;
     let riccati_gflops = riccati_stage_flops(NX, NU) / (riccati_stage_us * 1e3);
@@ -557,6 +567,7 @@ pub fn run(args: BenchArgs) -> CliResult {
         phases_ms,
         per_stage_us,
         rollout_speedup_2t: roll1 / roll2,
+        rollout_speedup_2t_min: speedup_min,
         riccati_gflops,
         matmul_gflops,
         generated_jac_us,
@@ -639,10 +650,11 @@ fn table(r: &Report) -> String {
         r.memory_per_stage_bytes / 1e3
     );
     s += &format!(
-        "  rollout+sensitivities 1t / 2t     {:8.3} / {:.3} ms = {:.2}x ({})\n",
+        "  rollout+sensitivities 1t / 2t     {:8.3} / {:.3} ms = {:.2}x, fastest samples {:.2}x ({})\n",
         r.rollout_sensitivity_ms_1t,
         r.rollout_sensitivity_ms_2t,
         r.rollout_speedup_2t,
+        r.rollout_speedup_2t_min,
         r.scaling_mode
     );
     s += &format!(
