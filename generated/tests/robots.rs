@@ -17,7 +17,10 @@ fn robots_implement_the_solver_interfaces_with_their_dimensions() {
     continuous::<_, 12, 6>(&arm6::Arm6Model);
     continuous::<_, 4, 2>(&double_pendulum::DoublePendulumModel);
     let step: &dyn DiscreteDynamics<36, 12> = &hyq::discrete(0.004).unwrap();
-    let x = nalgebra::SVector::<f64, 36>::zeros();
+    // Trunk 0.75 m up, feet at the ground. (At x = 0 they are 0.6 m under it, the accelerations
+    // reach 1e35 and whether an RK4 step overflows there is down to the last bits.)
+    let mut x = nalgebra::SVector::<f64, 36>::zeros();
+    x[5] = 0.75;
     let u = nalgebra::SVector::<f64, 12>::zeros();
     assert!(step.step(0, &x, &u).iter().all(|v| v.is_finite()));
 }

@@ -84,6 +84,8 @@ pub struct JacobianWorkspace<T> {
     ws: RobotWorkspace<T>,
     wsd: RobotWorkspace<Dual<T>>,
     m: Vec<T>,
+    /// `diag(L)^-2` of the factor in `m` (see [`unit_diagonal`]).
+    d2inv: Vec<T>,
     id: Vec<T>,
     acc: Vec<T>,
     col: Vec<T>,
@@ -372,6 +374,7 @@ impl Robot {
             ws: self.workspace(),
             wsd: self.workspace(),
             m: vec![zero(); nv * nv],
+            d2inv: vec![zero(); nv],
             id: vec![zero(); nv],
             acc: vec![zero(); nv],
             col: vec![zero(); nv],
@@ -409,6 +412,7 @@ impl Robot {
             ws,
             wsd,
             m,
+            d2inv,
             id,
             acc,
             col,
@@ -422,6 +426,7 @@ impl Robot {
         }
         self.inverse_dynamics_with(ws, x, acc, id)?;
         super::linalg::ltl_in_place(nv, m)?;
+        unit_diagonal(nv, m, d2inv);
         for i in 0..nv {
             acc[i] = -id[i];
         }
@@ -429,7 +434,7 @@ impl Robot {
             let i = self.control_index_in_state(k);
             acc[i] += uk;
         }
-        super::linalg::ltl_solve_in_place(nv, m, acc)?;
+        unit_solve(nv, m, d2inv, acc);
         let (pos, vel) = x.split_at(npos);
         self.position_rates(pos, vel, None, &mut f[..npos]);
         f[npos..].copy_from_slice(acc);
@@ -451,7 +456,7 @@ impl Robot {
             for i in 0..nv {
                 col[i] = -od[i].eps;
             }
-            super::linalg::ltl_solve_in_place(nv, m, col)?;
+            unit_solve(nv, m, d2inv, col);
             for i in 0..nv {
                 a_c[j * nx + npos + i] = col[i];
             }
@@ -461,7 +466,7 @@ impl Robot {
                 *c_i = zero();
             }
             col[self.control_index_in_state(k)] = c(1.0);
-            super::linalg::ltl_solve_in_place(nv, m, col)?;
+            unit_solve(nv, m, d2inv, col);
             for i in 0..npos {
                 b_c[k * nx + i] = zero();
             }
@@ -632,4 +637,43 @@ pub fn quaternion_from_euler_xyz(a: f64, b: f64, cz: f64) -> [f64; 4] {
     let y = y1 * cc - x1 * sc;
     let z = z1 * cc + w1 * sc;
     [x, y, z, w]
+}
+
+/// Rescales the factor of [`super::ltl_in_place`] (`M = L^T L`, lower triangle of row-major `l`) to
+/// unit diagonal: `M = U^T D^2 U` with `U = D^-1 L`, `D = diag(L)` (rows scaled, no fill-in), and
+/// writes `D^-2` to `d2inv`. [`unit_solve`] then multiplies by the diagonal once per row instead of
+/// twice: the Jacobian route solves with `M` for every column of A_c and B_c (HyQ: 48 right-hand
+/// sides), and each multiplication saved is one statement of the emitted code. `U`'s diagonal is
+/// implied, not written.
+fn unit_diagonal<T: Scalar>(n: usize, l: &mut [T], d2inv: &mut [T]) {
+    for i in 0..n {
+        let r = l[i * n + i].recip();
+        d2inv[i] = r * r;
+        for j in 0..i {
+            l[i * n + j] *= r;
+        }
+    }
+}
+
+/// Solves `U^T D^2 U x = b` in place with the factor from [`unit_diagonal`].
+fn unit_solve<T: Scalar>(n: usize, u: &[T], d2inv: &[T], b: &mut [T]) {
+    // U^T y = b, from the last unknown up.
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in (i + 1)..n {
+            s -= u[k * n + i] * b[k];
+        }
+        b[i] = s;
+    }
+    for (bi, d) in b.iter_mut().zip(d2inv) {
+        *bi *= *d;
+    }
+    // U x = D^-2 y, from the first unknown down.
+    for i in 0..n {
+        let mut s = b[i];
+        for j in 0..i {
+            s -= u[i * n + j] * b[j];
+        }
+        b[i] = s;
+    }
 }
