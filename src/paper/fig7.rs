@@ -9,7 +9,7 @@
 //! The task (Sec. IV-C/D: "the trotting gait from Section IV-B is now considered in a tracking MPC
 //! problem"): the trot of [`super::trot`] is optimised offline on the controller's own discrete model
 //! ([`optimise_reference`]), one steady gait period of it is tiled without end ([`TrotReference`]),
-//! and the controller tracks that dynamically consistent x*, u* ([`RecedingTracking`]); the stages a
+//! and the controller tracks that dynamically consistent x*, u* ([`RecedingTrot::tracking`]); the stages a
 //! shift brings in start on the reference ([`gnms_solver::RecedingCost::tail_guess`]). The receding
 //! version of the fig4 cost itself, with its time-varying joint references, remains as
 //! [`Fig7Task::JointReference`]: one full step per cycle does not contract on it (README). Every
@@ -111,9 +111,9 @@ pub struct Fig7Config {
 /// The closed-loop task.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fig7Task {
-    /// The experiment: track the trot optimised offline (x*, u*), tiled periodically ([`RecedingTracking`]).
+    /// The experiment: track the trot optimised offline (x*, u*), tiled periodically ([`RecedingTrot::tracking`]).
     Tracking,
-    /// The trot's time-varying joint references with the fig4 weights, made receding ([`RecedingTrot`]):
+    /// The trot's time-varying joint references with the fig4 weights, made receding ([`RecedingTrot::new`]):
     /// a motion the full Gauss-Newton step does not fit from one cycle to the next (README).
     JointReference,
     /// Hold the stand with the fig4 weights: a balance check of the loop.
@@ -176,84 +176,140 @@ pub struct Fig7Summary {
     pub runs: Vec<Fig7Run>,
 }
 
-/// The receding trot cost: stage n of the horizon is absolute stage `start + n` of an endless trot.
+/// Where the receding cost's references come from at absolute stage j of the endless task.
+#[derive(Debug, Clone)]
+enum Target {
+    /// The trot's time-varying joint references (`trot`) or the stand throughout, zero velocities,
+    /// the stand's torques.
+    Joint { stand: Stand, dt: f64, trot: bool },
+    /// The trot optimised offline, tiled ([`TrotReference`]).
+    Tracking(std::sync::Arc<TrotReference>),
+}
+
+impl Target {
+    fn state(&self, j: u64) -> State {
+        match self {
+            Target::Joint { stand, dt, trot } => {
+                let mut xr = stand.x;
+                let end = if *trot { f64::INFINITY } else { 0.0 };
+                let q = joint_reference(&stand.x.as_slice()[Q..Q + 12], j as f64 * dt, end);
+                xr.fixed_rows_mut::<12>(Q).copy_from_slice(&q);
+                for i in OMEGA..NX {
+                    xr[i] = 0.0;
+                }
+                xr
+            }
+            Target::Tracking(r) => *r.state(j),
+        }
+    }
+
+    fn control(&self, j: u64) -> Control {
+        match self {
+            Target::Joint { stand, .. } => stand.u,
+            Target::Tracking(r) => *r.control(j),
+        }
+    }
+}
+
+/// The controller's receding cost: stage n of the horizon is absolute stage `start + n` of an endless
+/// task, l_j = dt/2 (|x - x^r_j|²_Q + |u - u^r_j|²_R) with the fig4 running weights Q ([`super::trot`])
+/// and terminal 1/2 |x_N - x^r_N|²_{Q_N} with the fig4 final weights. Three tasks differ only in the
+/// references: the tracking task of Fig. 7 (x*, u* of the trot optimised offline, tiled:
+/// [`Self::tracking`]), the trot's joint references ([`Self::new`]) and the stand ([`Self::standing`]).
 #[derive(Debug, Clone)]
 pub struct RecedingTrot {
-    stand: Stand,
-    dt: f64,
+    target: Target,
     stages: usize,
     start: u64,
-    /// false: the same cost with the stand as the joint reference throughout (a balance task).
-    trot: bool,
     q_run: State,
     r_run: f64,
     q_final: State,
-    /// The state references of the current horizon, N + 1 entries.
+    /// The references of the current horizon: N + 1 states, N controls.
     x_ref: Vec<State>,
+    u_ref: Vec<Control>,
+    /// Whether [`RecedingCost::tail_guess`] offers the references (tracking task only).
+    offer_tail: bool,
 }
 
 impl RecedingTrot {
-    pub fn new(stand: Stand, dt: f64, stages: usize) -> Self {
+    fn with_target(target: Target, dt: f64, stages: usize, torque_weight: f64) -> Self {
         let (q, qf) = fig4_weights();
+        let offer_tail = matches!(target, Target::Tracking(_));
         let mut c = Self {
-            stand,
-            dt,
+            target,
             stages,
             start: 0,
-            trot: true,
             q_run: q * dt,
-            r_run: W_TORQUE * dt,
+            r_run: torque_weight * dt,
             q_final: qf,
             x_ref: Vec::with_capacity(stages + 1),
+            u_ref: Vec::with_capacity(stages),
+            offer_tail,
         };
         c.refresh();
         c
     }
 
-    /// The same cost with the stand's joint posture as the reference at all times: standing balance.
-    pub fn standing(stand: Stand, dt: f64, stages: usize) -> Self {
-        let mut c = Self::new(stand, dt, stages);
-        c.trot = false;
-        c.refresh();
-        c
+    /// The trot's time-varying joint references with the fig4 weights (the gait never ends).
+    pub fn new(stand: Stand, dt: f64, stages: usize) -> Self {
+        let target = Target::Joint {
+            stand,
+            dt,
+            trot: true,
+        };
+        Self::with_target(target, dt, stages, W_TORQUE)
     }
 
-    /// The reference state at absolute stage j: the stand with the trot's joint reference, zero
-    /// velocities. The gait never ends (its end time is pushed to infinity).
+    /// The same cost with the stand's joint posture as the reference at all times: standing balance.
+    pub fn standing(stand: Stand, dt: f64, stages: usize) -> Self {
+        let target = Target::Joint {
+            stand,
+            dt,
+            trot: false,
+        };
+        Self::with_target(target, dt, stages, W_TORQUE)
+    }
+
+    /// The tracking task of Fig. 7: toward the endless reference trot, R = `torque_weight`.
+    pub fn tracking(
+        reference: std::sync::Arc<TrotReference>,
+        dt: f64,
+        stages: usize,
+        torque_weight: f64,
+    ) -> Self {
+        Self::with_target(Target::Tracking(reference), dt, stages, torque_weight)
+    }
+
+    /// The reference state at absolute stage j.
     pub fn reference(&self, j: u64) -> State {
-        let mut xr = self.stand.x;
-        let end = if self.trot { f64::INFINITY } else { 0.0 };
-        let q = joint_reference(&self.stand.x.as_slice()[Q..Q + 12], j as f64 * self.dt, end);
-        xr.fixed_rows_mut::<12>(Q).copy_from_slice(&q);
-        for i in OMEGA..NX {
-            xr[i] = 0.0;
-        }
-        xr
+        self.target.state(j)
     }
 
     fn refresh(&mut self) {
         self.x_ref.clear();
-        for n in 0..=self.stages {
-            let r = self.reference(self.start + n as u64);
-            self.x_ref.push(r);
+        self.u_ref.clear();
+        for n in 0..=self.stages as u64 {
+            self.x_ref.push(self.target.state(self.start + n));
+        }
+        for n in 0..self.stages as u64 {
+            self.u_ref.push(self.target.control(self.start + n));
         }
     }
 
-    fn running_at(&self, xr: &State, x: &State, u: &Control) -> f64 {
-        let ex = x - xr;
-        let eu = u - self.stand.u;
+    fn running_at(&self, xr: &State, ur: &Control, x: &State, u: &Control) -> f64 {
+        let (ex, eu) = (x - xr, u - ur);
         0.5 * (ex.component_mul(&self.q_run).dot(&ex) + self.r_run * eu.norm_squared())
     }
 }
 
 impl Cost<NX, NU> for RecedingTrot {
     fn stage(&self, n: usize, x: &State, u: &Control) -> f64 {
-        self.running_at(&self.x_ref[n], x, u)
+        self.running_at(&self.x_ref[n], &self.u_ref[n], x, u)
     }
 
     fn stage_quadratic(&self, n: usize, x: &State, u: &Control, out: &mut StageQuadratic<NX, NU>) {
         let ex = x - self.x_ref[n];
-        let eu = u - self.stand.u;
+        let eu = u - self.u_ref[n];
         out.q_x = ex.component_mul(&self.q_run);
         out.q_u = eu * self.r_run;
         out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
@@ -284,15 +340,22 @@ impl RecedingCost<NX, NU> for RecedingTrot {
         self.start += stages as u64;
         self.refresh();
     }
+
+    /// For the tracking task the stages a shift brings in start on the reference trot (holding the
+    /// last state instead would start them mid-swing with the feet frozen, which one full step does
+    /// not repair).
+    fn tail_guess(&self) -> Option<(&[State], &[Control])> {
+        self.offer_tail.then_some((&self.x_ref, &self.u_ref))
+    }
 }
 
 impl TaskCost for RecedingTrot {
     fn running(&self, stage: u64, x: &State, u: &Control) -> f64 {
-        self.running_at(&self.reference(stage), x, u)
+        self.running_at(&self.target.state(stage), &self.target.control(stage), x, u)
     }
 
     fn joint_reference(&self, stage: u64) -> [f64; 12] {
-        let r = self.reference(stage);
+        let r = self.target.state(stage);
         let mut q = [0.0; 12];
         q.copy_from_slice(&r.as_slice()[Q..Q + 12]);
         q
@@ -419,179 +482,6 @@ pub fn optimise_reference(config: &Fig7Config, stand: &Stand) -> Result<TrotRefe
     })
 }
 
-/// The tracking task of Fig. 7: l_j = dt/2 (|x - x*_j|²_Q + |u - u*_j|²_R) toward the endless
-/// reference trot, Q the fig4 running weights ([`super::trot`]), R = [`Fig7Config::torque_weight`];
-/// terminal 1/2 |x_N - x*_N|²_{Q_N} with the fig4 final weights.
-#[derive(Debug, Clone)]
-pub struct RecedingTracking {
-    reference: std::sync::Arc<TrotReference>,
-    stages: usize,
-    start: u64,
-    q_run: State,
-    r_run: f64,
-    q_final: State,
-    x_ref: Vec<State>,
-    u_ref: Vec<Control>,
-    /// Whether [`RecedingCost::tail_guess`] offers the reference.
-    offer_tail: bool,
-}
-
-impl RecedingTracking {
-    pub fn new(
-        reference: std::sync::Arc<TrotReference>,
-        dt: f64,
-        stages: usize,
-        torque_weight: f64,
-    ) -> Self {
-        let (q, qf) = fig4_weights();
-        let mut c = Self {
-            reference,
-            stages,
-            start: 0,
-            q_run: q * dt,
-            r_run: torque_weight * dt,
-            q_final: qf,
-            x_ref: Vec::with_capacity(stages + 1),
-            u_ref: Vec::with_capacity(stages),
-            offer_tail: true,
-        };
-        c.refresh();
-        c
-    }
-
-    fn refresh(&mut self) {
-        self.x_ref.clear();
-        self.u_ref.clear();
-        for n in 0..=self.stages as u64 {
-            self.x_ref.push(*self.reference.state(self.start + n));
-        }
-        for n in 0..self.stages as u64 {
-            self.u_ref.push(*self.reference.control(self.start + n));
-        }
-    }
-
-    fn running_at(&self, xr: &State, ur: &Control, x: &State, u: &Control) -> f64 {
-        let (ex, eu) = (x - xr, u - ur);
-        0.5 * (ex.component_mul(&self.q_run).dot(&ex) + self.r_run * eu.norm_squared())
-    }
-}
-
-impl Cost<NX, NU> for RecedingTracking {
-    fn stage(&self, n: usize, x: &State, u: &Control) -> f64 {
-        self.running_at(&self.x_ref[n], &self.u_ref[n], x, u)
-    }
-
-    fn stage_quadratic(&self, n: usize, x: &State, u: &Control, out: &mut StageQuadratic<NX, NU>) {
-        let ex = x - self.x_ref[n];
-        let eu = u - self.u_ref[n];
-        out.q_x = ex.component_mul(&self.q_run);
-        out.q_u = eu * self.r_run;
-        out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
-        out.hess_xx = nalgebra::SMatrix::from_diagonal(&self.q_run);
-        out.hess_uu = nalgebra::SMatrix::identity() * self.r_run;
-        out.hess_ux.fill(0.0);
-    }
-
-    fn terminal(&self, x: &State) -> f64 {
-        let e = x - self.x_ref[self.stages];
-        0.5 * e.component_mul(&self.q_final).dot(&e)
-    }
-
-    fn terminal_quadratic(&self, x: &State, out: &mut TerminalQuadratic<NX>) {
-        let e = x - self.x_ref[self.stages];
-        out.q_x = e.component_mul(&self.q_final);
-        out.q = 0.5 * out.q_x.dot(&e);
-        out.hess_xx = nalgebra::SMatrix::from_diagonal(&self.q_final);
-    }
-
-    fn stages(&self) -> Option<usize> {
-        Some(self.stages)
-    }
-}
-
-impl RecedingCost<NX, NU> for RecedingTracking {
-    fn advance(&mut self, stages: usize) {
-        self.start += stages as u64;
-        self.refresh();
-    }
-
-    /// The stages a shift brings in start on the reference trot (holding the last state instead
-    /// would start them mid-swing with the feet frozen, which one full step does not repair).
-    fn tail_guess(&self) -> Option<(&[State], &[Control])> {
-        self.offer_tail.then_some((&self.x_ref, &self.u_ref))
-    }
-}
-
-impl TaskCost for RecedingTracking {
-    fn running(&self, stage: u64, x: &State, u: &Control) -> f64 {
-        self.running_at(
-            self.reference.state(stage),
-            self.reference.control(stage),
-            x,
-            u,
-        )
-    }
-
-    fn joint_reference(&self, stage: u64) -> [f64; 12] {
-        let mut q = [0.0; 12];
-        q.copy_from_slice(&self.reference.state(stage).as_slice()[Q..Q + 12]);
-        q
-    }
-}
-
-/// The cost the controller runs: one type for the three tasks, so that one loop serves them.
-#[derive(Debug, Clone)]
-pub enum Fig7Cost {
-    Tracking(Box<RecedingTracking>),
-    /// The joint-reference trot or the stand.
-    Joint(Box<RecedingTrot>),
-}
-
-macro_rules! each {
-    ($self:expr, $c:ident => $e:expr) => {
-        match $self {
-            Fig7Cost::Tracking($c) => $e,
-            Fig7Cost::Joint($c) => $e,
-        }
-    };
-}
-
-impl Cost<NX, NU> for Fig7Cost {
-    fn stage(&self, n: usize, x: &State, u: &Control) -> f64 {
-        each!(self, c => c.stage(n, x, u))
-    }
-    fn stage_quadratic(&self, n: usize, x: &State, u: &Control, out: &mut StageQuadratic<NX, NU>) {
-        each!(self, c => c.stage_quadratic(n, x, u, out))
-    }
-    fn terminal(&self, x: &State) -> f64 {
-        each!(self, c => c.terminal(x))
-    }
-    fn terminal_quadratic(&self, x: &State, out: &mut TerminalQuadratic<NX>) {
-        each!(self, c => c.terminal_quadratic(x, out))
-    }
-    fn stages(&self) -> Option<usize> {
-        each!(self, c => c.stages())
-    }
-}
-
-impl RecedingCost<NX, NU> for Fig7Cost {
-    fn advance(&mut self, stages: usize) {
-        each!(self, c => c.advance(stages))
-    }
-    fn tail_guess(&self) -> Option<(&[State], &[Control])> {
-        each!(self, c => c.tail_guess())
-    }
-}
-
-impl TaskCost for Fig7Cost {
-    fn running(&self, stage: u64, x: &State, u: &Control) -> f64 {
-        each!(self, c => c.running(stage, x, u))
-    }
-    fn joint_reference(&self, stage: u64) -> [f64; 12] {
-        each!(self, c => c.joint_reference(stage))
-    }
-}
-
 /// The fig4 running weights (diagonal of Q, not yet times dt) and final weights (diagonal of Q_N).
 fn fig4_weights() -> (State, State) {
     let mut q = State::zeros();
@@ -659,24 +549,16 @@ fn task_cost(
     config: &Fig7Config,
     stand: &Stand,
     reference: Option<&std::sync::Arc<TrotReference>>,
-) -> Fig7Cost {
+) -> RecedingTrot {
     match (config.task, reference) {
         (Fig7Task::Tracking, Some(r)) => {
             let mut c =
-                RecedingTracking::new(r.clone(), config.dt, config.stages, config.torque_weight);
+                RecedingTrot::tracking(r.clone(), config.dt, config.stages, config.torque_weight);
             c.offer_tail = config.reference_tail;
-            Fig7Cost::Tracking(Box::new(c))
+            c
         }
-        (Fig7Task::Stand, _) => Fig7Cost::Joint(Box::new(RecedingTrot::standing(
-            stand.clone(),
-            config.dt,
-            config.stages,
-        ))),
-        _ => Fig7Cost::Joint(Box::new(RecedingTrot::new(
-            stand.clone(),
-            config.dt,
-            config.stages,
-        ))),
+        (Fig7Task::Stand, _) => RecedingTrot::standing(stand.clone(), config.dt, config.stages),
+        _ => RecedingTrot::new(stand.clone(), config.dt, config.stages),
     }
 }
 
