@@ -181,7 +181,11 @@ pub struct Fig7Summary {
 enum Target {
     /// The trot's time-varying joint references (`trot`) or the stand throughout, zero velocities,
     /// the stand's torques.
-    Joint { stand: Stand, dt: f64, trot: bool },
+    Joint {
+        stand: Box<Stand>,
+        dt: f64,
+        trot: bool,
+    },
     /// The trot optimised offline, tiled ([`TrotReference`]).
     Tracking(std::sync::Arc<TrotReference>),
 }
@@ -253,7 +257,7 @@ impl RecedingTrot {
     /// The trot's time-varying joint references with the fig4 weights (the gait never ends).
     pub fn new(stand: Stand, dt: f64, stages: usize) -> Self {
         let target = Target::Joint {
-            stand,
+            stand: Box::new(stand),
             dt,
             trot: true,
         };
@@ -263,7 +267,7 @@ impl RecedingTrot {
     /// The same cost with the stand's joint posture as the reference at all times: standing balance.
     pub fn standing(stand: Stand, dt: f64, stages: usize) -> Self {
         let target = Target::Joint {
-            stand,
+            stand: Box::new(stand),
             dt,
             trot: false,
         };
