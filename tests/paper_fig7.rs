@@ -225,3 +225,15 @@ fn run_writes_the_summary_of_issue_5() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_non_positive_trunk_mass_scale_is_an_error_before_any_work() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_gnms"))
+        .args(["paper", "fig7", "--trunk-mass-scale", "0", "--out"])
+        .arg(std::env::temp_dir().join(format!("gnms-fig7-mass-{}", std::process::id())))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("trunk_mass_scale"), "{err}");
+}

@@ -81,6 +81,10 @@ pub struct PaperArgs {
     /// optimised trot (with full steps the multiple-shooting variants diverge on it, see the README).
     #[arg(long)]
     pub joint_reference: bool,
+    /// fig7: model mismatch, the plant's trunk mass and inertia times F (the controller keeps the
+    /// nominal model).
+    #[arg(long, value_name = "F", default_value_t = 1.0)]
+    pub trunk_mass_scale: f64,
     /// Solver threads (fig4) or sample threads (fig5/fig6).
     #[arg(long, value_name = "T", default_value_t = 2)]
     pub threads: usize,
@@ -183,7 +187,7 @@ fn run_fig4(args: &PaperArgs, out: PathBuf) -> CliResult {
 
 /// fig7: --duration is the simulated time (default 18 s, --quick 2 s), --algorithm the list,
 /// --threads the controller's threads, --sensitivity the controller's sensitivities, --stand a
-/// balance task instead of the trot.
+/// balance task instead of the trot, --trunk-mass-scale a plant heavier or lighter than the model.
 fn run_fig7(args: &PaperArgs, out: PathBuf) -> CliResult {
     let defaults = paper::fig7::Fig7Config::default();
     let mut config = paper::fig7::Fig7Config {
@@ -197,6 +201,7 @@ fn run_fig7(args: &PaperArgs, out: PathBuf) -> CliResult {
             paper::fig7::Fig7Task::Tracking
         },
         step: args.step,
+        mass_scale: args.trunk_mass_scale,
         substeps: args.substeps.unwrap_or(defaults.substeps),
         sensitivity: args
             .sensitivity

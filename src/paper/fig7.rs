@@ -696,6 +696,13 @@ fn validate(c: &Fig7Config) -> Result<(), Fig7Error> {
             "must be finite and positive",
         );
     }
+    if !(c.mass_scale.is_finite() && c.mass_scale > 0.0) {
+        return bad(
+            "trunk_mass_scale",
+            c.mass_scale.to_string(),
+            "must be finite and positive",
+        );
+    }
     Ok(())
 }
 
