@@ -306,27 +306,14 @@ fn fma_attrs() -> TokenStream {
     }
 }
 
-/// File-level helpers that [`function`]s with multiply-adds call; emit once per file when any
+/// File-level imports of the helpers that [`function`]s with multiply-adds call (they live in
+/// `gnms_solver::kernels`, which generated code depends on anyway); emit once per file when any
 /// function has [`FunctionStats::fused`] > 0.
 pub(crate) fn fma_support() -> TokenStream {
     quote! {
-        /// a * b + c: one fused multiply-add in the instances compiled with FMA (`FMA = true`), a
-        /// separate multiply and add in the portable ones (without the `fma` target feature,
-        /// `f64::mul_add` is a slow library call).
-        #[inline(always)]
-        fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
-            if FMA {
-                a.mul_add(b, c)
-            } else {
-                a * b + c
-            }
-        }
-
-        /// Whether this CPU runs the instances compiled with `avx2,fma` (std caches the detection).
+        use ::gnms_solver::kernels::madd;
         #[cfg(target_arch = "x86_64")]
-        fn fma_available() -> bool {
-            std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        }
+        use ::gnms_solver::kernels::fma_available;
     }
 }
 

@@ -57,8 +57,8 @@ fn functions_that_fuse_get_two_instances_and_a_run_time_choice() {
     let g = Builder::new().model(Signs).render().unwrap();
     let text = &g[0].contents;
     for item in [
-        "fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64",
-        "fn fma_available() -> bool",
+        "use ::gnms_solver::kernels::madd;",
+        "use ::gnms_solver::kernels::fma_available;",
         "pub fn f_plain(",
         "pub fn f_jac_plain(",
         "#[target_feature(enable = \"avx2,fma\")]\n",

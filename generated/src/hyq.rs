@@ -14,19 +14,9 @@ pub const NU: usize = 12;
 pub const SCHEME: ::gnms_solver::Scheme = ::gnms_solver::Scheme::Rk4;
 /// Sub-steps per control interval of [`discrete`] (set by the Builder).
 pub const SUBSTEPS: usize = 1;
-/// a * b + c: one fused multiply-add in the instances compiled with FMA (`FMA = true`), a
-/// separate multiply and add in the portable ones (without the `fma` target feature,
-/// `f64::mul_add` is a slow library call).
-#[inline(always)]
-fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
-    if FMA { a.mul_add(b, c) } else { a * b + c }
-}
-/// Whether this CPU runs the instances compiled with `avx2,fma` (std caches the detection).
+use ::gnms_solver::kernels::madd;
 #[cfg(target_arch = "x86_64")]
-fn fma_available() -> bool {
-    std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma")
-}
+use ::gnms_solver::kernels::fma_available;
 /// x' = f(x, u).
 pub fn f(x: &[f64; 36], u: &[f64; 12], xdot: &mut [f64; 36]) {
     #[cfg(target_arch = "x86_64")]

@@ -20,7 +20,7 @@
 //! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
 
 use crate::dynamics::{ContinuousModel, DiscreteDynamics};
-use crate::kernels::{mul_nn, Accum, Isa};
+use crate::kernels::{madd, mul_nn, Accum, Isa};
 use nalgebra::{SMatrix, SVector};
 
 /// The explicit one-step scheme used for each sub-step.
@@ -277,15 +277,11 @@ fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
     m: &mut [[f64; NX]; NX],
     rhs: &mut [[f64; NX]; NU],
 ) -> bool {
-    // col - f t, fused when the variant has FMA (without it `mul_add` would be a libm call).
+    // col - f t, fused when the variant has FMA.
     #[inline(always)]
     fn axpy<const N: usize, const FMA: bool>(col: &mut [f64; N], f: &[f64; N], t: f64) {
         for i in 0..N {
-            col[i] = if FMA {
-                (-f[i]).mul_add(t, col[i])
-            } else {
-                col[i] - f[i] * t
-            };
+            col[i] = madd::<FMA>(-f[i], t, col[i]);
         }
     }
     // Pivots at or below round-off of the largest entry mean a (numerically) singular m.

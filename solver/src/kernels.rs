@@ -30,6 +30,32 @@ pub enum Accum {
     Sub,
 }
 
+/// Whether this CPU runs code compiled with `avx2,fma` (std caches the detection): the kernels' AVX2
+/// variant and the fused instances of generated models (`gnms-codegen`'s emitter) ask it.
+pub fn fma_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// a * b + c for the kernels and generated code: one fused multiply-add in the instances compiled
+/// with FMA (`FMA = true`), a separate multiply and add in the portable ones (without the `fma` target
+/// feature, `f64::mul_add` is a slow library call). Generic, so it is compiled, and inlined, with the
+/// target features of its caller.
+#[inline(always)]
+pub fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
 /// The instruction set a kernel call runs with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Isa {
@@ -52,9 +78,7 @@ impl Isa {
             {
                 return Isa::Avx512;
             }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
+            if fma_available() {
                 return Isa::Avx2;
             }
         }
@@ -70,17 +94,6 @@ impl Isa {
             (Isa::Avx2, Isa::Baseline) => Isa::Baseline,
             (s, _) => s,
         }
-    }
-}
-
-/// a * b + acc, fused when the variant has FMA. Without FMA `mul_add` would be a libm call, so the
-/// baseline uses the separate multiply and add.
-#[inline(always)]
-fn madd<const FMA: bool>(acc: f64, a: f64, b: f64) -> f64 {
-    if FMA {
-        a.mul_add(b, acc)
-    } else {
-        acc + a * b
     }
 }
 
@@ -155,7 +168,7 @@ fn accumulate_one<
                 b.at(p, j0 + jj)
             };
             for ii in 0..MR {
-                accj[ii] = madd::<FMA>(accj[ii], col[ii], bv);
+                accj[ii] = madd::<FMA>(col[ii], bv, accj[ii]);
             }
         }
     }
@@ -454,7 +467,7 @@ fn gemv<const M: usize, const N: usize, const FMA: bool>(
     for (col, xv) in a.iter().zip(x) {
         let xv = sign * *xv;
         for i in 0..M {
-            y[i] = madd::<FMA>(y[i], col[i], xv);
+            y[i] = madd::<FMA>(col[i], xv, y[i]);
         }
     }
 }
@@ -472,13 +485,13 @@ fn gemv_t<const M: usize, const N: usize, const FMA: bool>(
         let mut i = 0;
         while i + 8 <= M {
             for (k, lane) in lanes.iter_mut().enumerate() {
-                *lane = madd::<FMA>(*lane, col[i + k], x[i + k]);
+                *lane = madd::<FMA>(col[i + k], x[i + k], *lane);
             }
             i += 8;
         }
         let mut tail = 0.0;
         while i < M {
-            tail = madd::<FMA>(tail, col[i], x[i]);
+            tail = madd::<FMA>(col[i], x[i], tail);
             i += 1;
         }
         *yj = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5]))
@@ -505,7 +518,7 @@ fn cholesky_lower<const N: usize, const FMA: bool>(
         for lk in l.iter().take(j) {
             let f = -lk[j];
             for i in 0..N {
-                acc[i] = madd::<FMA>(acc[i], lk[i], f);
+                acc[i] = madd::<FMA>(lk[i], f, acc[i]);
             }
         }
         let d = acc[j];
@@ -548,7 +561,7 @@ fn neg_forward_right<const R: usize, const N: usize, const FMA: bool>(
         for (k, zk) in zn.iter().enumerate().take(i) {
             let f = l[k][i];
             for r in 0..R {
-                acc[r] = madd::<FMA>(acc[r], zk[r], f);
+                acc[r] = madd::<FMA>(zk[r], f, acc[r]);
             }
         }
         let s = -inv_diag[i];
@@ -572,7 +585,7 @@ fn backward_right<const R: usize, const N: usize, const FMA: bool>(
         for (k, xk) in x.iter().enumerate().skip(i + 1) {
             let f = -l[i][k];
             for r in 0..R {
-                acc[r] = madd::<FMA>(acc[r], xk[r], f);
+                acc[r] = madd::<FMA>(xk[r], f, acc[r]);
             }
         }
         let s = inv_diag[i];
