@@ -160,26 +160,52 @@ pub fn backward_stages<const NX: usize, const NU: usize>(
     // One set of stage temporaries for the whole range (zeroed once, not per stage).
     let mut work = StageWork::<NX, NU>::default();
     for n in (stages.start.min(end)..end).rev() {
-        let (hess, hess_next) = sol.value_hess.split_at_mut(n + 1);
-        let (grad, grad_next) = sol.value_grad.split_at_mut(n + 1);
-        let inp = StageInput {
+        let models = StageModels {
             a: &p.a[n],
             b: &p.b[n],
             d: &p.d[n],
             cost: &p.stage[n],
-            s_next: &hess_next[0],
-            sv_next: &grad_next[0],
         };
-        let out = StageOutput {
-            s: &mut hess[n],
-            sv: &mut grad[n],
-            ff: &mut sol.ff[n],
-            gain: &mut sol.gain[n],
-        };
-        let shifted =
-            riccati_stage_in(&mut work, &inp, out).map_err(|_| RiccatiError { stage: n })?;
-        sol.regularised += shifted as usize;
+        sweep_stage(&mut work, models, sol, n)?;
     }
+    Ok(())
+}
+
+/// The models of one stage the sweep reads: the caller may hold them outside an [`LqProblem`] (the
+/// solver's pipelined sweep reads blocks of them while other blocks are still being written).
+pub struct StageModels<'a, const NX: usize, const NU: usize> {
+    pub a: &'a SMatrix<f64, NX, NX>,
+    pub b: &'a SMatrix<f64, NX, NU>,
+    pub d: &'a SVector<f64, NX>,
+    pub cost: &'a StageQuadratic<NX, NU>,
+}
+
+/// One step of the backward sweep: S_n, s_n, the gain and feedforward of stage `n` from its models
+/// and S_{n+1}, s_{n+1} in `sol`, on the caller's temporaries.
+pub fn sweep_stage<const NX: usize, const NU: usize>(
+    work: &mut StageWork<NX, NU>,
+    models: StageModels<'_, NX, NU>,
+    sol: &mut LqSolution<NX, NU>,
+    n: usize,
+) -> Result<(), RiccatiError> {
+    let (hess, hess_next) = sol.value_hess.split_at_mut(n + 1);
+    let (grad, grad_next) = sol.value_grad.split_at_mut(n + 1);
+    let inp = StageInput {
+        a: models.a,
+        b: models.b,
+        d: models.d,
+        cost: models.cost,
+        s_next: &hess_next[0],
+        sv_next: &grad_next[0],
+    };
+    let out = StageOutput {
+        s: &mut hess[n],
+        sv: &mut grad[n],
+        ff: &mut sol.ff[n],
+        gain: &mut sol.gain[n],
+    };
+    let shifted = riccati_stage_in(work, &inp, out).map_err(|_| RiccatiError { stage: n })?;
+    sol.regularised += shifted as usize;
     Ok(())
 }
 

@@ -18,8 +18,11 @@ use crate::cost::Cost;
 use crate::cost::StageQuadratic;
 use crate::dynamics::DiscreteDynamics;
 use crate::error::SolverError;
-use crate::kernels::{riccati_stage, StageInput, StageOutput};
-use crate::lq::{backward_sweep, backward_terminal, forward_sweep, LqProblem, LqSolution};
+use crate::kernels::StageWork;
+use crate::lq::{
+    backward_sweep, backward_terminal, forward_sweep, sweep_stage, LqProblem, LqSolution,
+    StageModels,
+};
 use crate::variant::{Partition, Variant};
 use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
@@ -1143,7 +1146,7 @@ struct Pipeline<'a, I, const NX: usize, const NU: usize> {
 /// a pool the blocks are linearised and swept in turn, last first.
 ///
 /// Every stage does the same arithmetic as [`approximate`] followed by [`backward_sweep`] (the stage
-/// kernel is [`riccati_stage`], as in [`crate::lq::backward_stages`]), so the results are bit for bit
+/// step is [`crate::lq::sweep_stage`], as in [`crate::lq::backward_stages`]), so the results are bit for bit
 /// theirs; errors are reported with the same precedence and stage, a sweep error only once every
 /// stage has been linearised without one.
 fn linearise_and_sweep<D, C, const NX: usize, const NU: usize>(
@@ -1190,30 +1193,24 @@ where
         first
     };
     // Sweeps a block, last stage first (S_{lo + len} is in `sol`); the failing stage.
-    let sweep = |blk: &Block<'_, NX, NU>, d: &[SVector<f64, NX>], sol: &mut LqSolution<NX, NU>| {
+    let sweep = |work: &mut StageWork<NX, NU>,
+                 blk: &Block<'_, NX, NU>,
+                 d: &[SVector<f64, NX>],
+                 sol: &mut LqSolution<NX, NU>| {
         for j in (0..blk.a.len()).rev() {
             let i = blk.lo + j;
-            let (hess, hess_next) = sol.value_hess.split_at_mut(i + 1);
-            let (grad, grad_next) = sol.value_grad.split_at_mut(i + 1);
-            let inp = StageInput {
+            let models = StageModels {
                 a: &blk.a[j],
                 b: &blk.b[j],
                 d: &d[i],
                 cost: &blk.m[j],
-                s_next: &hess_next[0],
-                sv_next: &grad_next[0],
             };
-            let out = StageOutput {
-                s: &mut hess[i],
-                sv: &mut grad[i],
-                ff: &mut sol.ff[i],
-                gain: &mut sol.gain[i],
-            };
-            let shifted = riccati_stage(&inp, out).map_err(|_| i)?;
-            sol.regularised += shifted as usize;
+            sweep_stage(work, models, sol, i).map_err(|e| e.stage)?;
         }
         Ok::<(), usize>(())
     };
+    // One set of stage temporaries for the whole sweep, as in `lq::backward_stages`.
+    let mut stage_work = StageWork::<NX, NU>::default();
 
     let LqProblem { a, b, d, stage, .. } = lq;
     let d = &d[..];
@@ -1243,7 +1240,7 @@ where
         for (_, mut blk) in queue {
             error = lower(error, linearise(&mut blk));
             if error.is_none() && swept.is_ok() {
-                swept = sweep(&blk, d, sol);
+                swept = sweep(&mut stage_work, &blk, d, sol);
             }
         }
         if let Some(e) = error {
@@ -1285,7 +1282,7 @@ where
                     let go = g.error.is_none() && swept.is_ok();
                     drop(g);
                     if go {
-                        swept = sweep(&blk, d, sol);
+                        swept = sweep(&mut stage_work, &blk, d, sol);
                     }
                     next += 1;
                     g = lock();
