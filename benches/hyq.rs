@@ -20,7 +20,9 @@ use gnms::codegen::rbd::{JacobianWorkspace, Robot};
 use gnms::codegen::GenericModel;
 use gnms::generated::hyq;
 use gnms::paper::trot::{foot_positions, FRONT_STAND, HIND_STAND, Q};
-use gnms::solver::{ContinuousModel, DiscreteDynamics, Integrated, IntegratorSettings, Scheme};
+use gnms::solver::{
+    ContinuousModel, DiscreteDynamics, Integrated, IntegratorSettings, Scheme, Sensitivity,
+};
 use nalgebra::{SMatrix, SVector};
 use std::hint::black_box;
 use std::path::Path;
@@ -187,6 +189,15 @@ fn benches(c: &mut Criterion) {
             b.iter(|| step.step(0, black_box(&x), black_box(&u)))
         });
     }
+    // Fig. 7's linearisation of one interval: one f_jac and the elimination of I - dt A_c.
+    let settings = IntegratorSettings {
+        sensitivity: Sensitivity::BackwardEulerApprox,
+        ..IntegratorSettings::rk4(0.004)
+    };
+    let step = Integrated::new(gen, settings).expect("dt > 0");
+    g.bench_function("backward_euler_sensitivities", |b| {
+        b.iter(|| step.sensitivities(0, black_box(&x), black_box(&u), &mut a, &mut bm))
+    });
     g.finish();
 }
 

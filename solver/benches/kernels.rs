@@ -7,8 +7,10 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use gnms_solver::cost::{StageQuadratic, TerminalQuadratic};
+use gnms_solver::integrator::{Integrated, IntegratorSettings, Sensitivity};
 use gnms_solver::kernels::{self, Accum, Isa, StageInput, StageOutput};
 use gnms_solver::lq::{backward_sweep, factor_regularised, LqProblem, LqSolution};
+use gnms_solver::{ContinuousModel, DiscreteDynamics};
 use nalgebra::{SMatrix, SVector};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -345,12 +347,58 @@ fn stage(c: &mut Criterion) {
     g.finish();
 }
 
+/// A model whose Jacobians are fixed matrices: what remains of its backward-Euler sensitivities is
+/// the elimination of I - dt A_c with the right-hand sides dt B_c.
+struct FixedJacobians {
+    a_c: Mxx,
+    b_c: Mxu,
+}
+
+impl ContinuousModel<NX, NU> for FixedJacobians {
+    fn f(&self, x: &SVector<f64, NX>, _u: &SVector<f64, NU>) -> SVector<f64, NX> {
+        *x
+    }
+
+    fn f_jac(
+        &self,
+        x: &SVector<f64, NX>,
+        _u: &SVector<f64, NU>,
+        a_c: &mut Mxx,
+        b_c: &mut Mxu,
+    ) -> SVector<f64, NX> {
+        *a_c = self.a_c;
+        *b_c = self.b_c;
+        *x
+    }
+}
+
+fn backward_euler(c: &mut Criterion) {
+    // dt A_c of order one: rows are interchanged at many pivots.
+    let model = FixedJacobians {
+        a_c: rnd::<NX, NX>(7) * 250.0,
+        b_c: rnd::<NX, NU>(8),
+    };
+    let settings = IntegratorSettings {
+        sensitivity: Sensitivity::BackwardEulerApprox,
+        ..IntegratorSettings::rk4(0.004)
+    };
+    let step = Integrated::new(model, settings).expect("dt > 0");
+    let (x, u) = (SVector::<f64, NX>::zeros(), SVector::<f64, NU>::zeros());
+    let (mut a, mut b) = (Mxx::zeros(), Mxu::zeros());
+    let mut g = c.benchmark_group("backward_euler_36_12");
+    g.throughput(Throughput::Elements((2 * NX * NX * (NX + NU)) as u64));
+    g.bench_function("elimination", |bn| {
+        bn.iter(|| step.sensitivities(0, black_box(&x), black_box(&u), &mut a, &mut b))
+    });
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default()
         .warm_up_time(Duration::from_millis(500))
         .measurement_time(Duration::from_secs(2))
         .sample_size(30);
-    targets = products, stage
+    targets = products, stage, backward_euler
 }
 criterion_main!(benches);

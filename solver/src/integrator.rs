@@ -272,56 +272,31 @@ fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
 /// in place (column k of m, which elimination turns into e_k, holds column k of the inverse), and the
 /// row interchanges are undone at the end as column interchanges in reverse order. The right-hand
 /// sides need no unscrambling: their rows were interchanged with the system's.
+///
+/// The pivots are taken [`GJ_BLOCK`] at a time (see [`gauss_jordan_block`]): one pass over the other
+/// columns per block instead of one per pivot, the same operations in the same order, so the result
+/// is bit for bit that of one pivot at a time.
 #[inline(always)]
 fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
     m: &mut [[f64; NX]; NX],
     rhs: &mut [[f64; NX]; NU],
 ) -> bool {
-    // col - f t, fused when the variant has FMA.
-    #[inline(always)]
-    fn axpy<const N: usize, const FMA: bool>(col: &mut [f64; N], f: &[f64; N], t: f64) {
-        for i in 0..N {
-            col[i] = madd::<FMA>(-f[i], t, col[i]);
-        }
-    }
-    // Pivots at or below round-off of the largest entry mean a (numerically) singular m.
-    let tiny = NX as f64 * f64::EPSILON * m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
+    // Pivots at or below round-off of the largest entry mean a (numerically) singular m; a NaN
+    // entry, skipped here, still ends in a non-finite pivot.
+    let tiny = NX as f64 * f64::EPSILON * largest_abs(m.as_flattened());
     let mut perm = [0usize; NX];
-    for k in 0..NX {
-        let (mut p, mut best) = (k, m[k][k].abs());
-        for (i, v) in m[k].iter().enumerate().skip(k + 1) {
-            if v.abs() > best {
-                (p, best) = (i, v.abs());
-            }
-        }
-        perm[k] = p;
-        if p != k {
-            m.iter_mut().for_each(|c| c.swap(k, p));
-            rhs.iter_mut().for_each(|c| c.swap(k, p));
-        }
-        let pivot = m[k][k];
-        if !(pivot.is_finite() && pivot.abs() > tiny) {
+    let mut k0 = 0;
+    while k0 < NX {
+        let ok = match NX - k0 {
+            1 => gauss_jordan_block::<NX, NU, 1, FMA>(m, rhs, k0, tiny, &mut perm),
+            2 => gauss_jordan_block::<NX, NU, 2, FMA>(m, rhs, k0, tiny, &mut perm),
+            3 => gauss_jordan_block::<NX, NU, 3, FMA>(m, rhs, k0, tiny, &mut perm),
+            _ => gauss_jordan_block::<NX, NU, GJ_BLOCK, FMA>(m, rhs, k0, tiny, &mut perm),
+        };
+        if !ok {
             return false;
         }
-        let inv = 1.0 / pivot;
-        let mut f = m[k];
-        f[k] = 0.0;
-        for (j, col) in m.iter_mut().enumerate() {
-            if j != k {
-                let t = col[k] * inv;
-                axpy::<NX, FMA>(col, &f, t);
-                col[k] = t;
-            }
-        }
-        for col in rhs.iter_mut() {
-            let t = col[k] * inv;
-            axpy::<NX, FMA>(col, &f, t);
-            col[k] = t;
-        }
-        for (c, fi) in m[k].iter_mut().zip(&f) {
-            *c = -fi * inv;
-        }
-        m[k][k] = inv;
+        k0 += GJ_BLOCK.min(NX - k0);
     }
     for k in (0..NX).rev() {
         if perm[k] != k {
@@ -329,6 +304,122 @@ fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
         }
     }
     true
+}
+
+/// max |v| over `v`, NaN skipped (as `f64::max` skips it), in eight running maxima so that the loop
+/// vectorises; 0 for an empty slice.
+#[inline(always)]
+fn largest_abs(v: &[f64]) -> f64 {
+    let mut lanes = [0.0f64; 8];
+    let mut chunks = v.chunks_exact(8);
+    for c in &mut chunks {
+        for (l, x) in lanes.iter_mut().zip(c) {
+            let a = x.abs();
+            *l = if a > *l { a } else { *l };
+        }
+    }
+    let rest = chunks.remainder().iter().map(|x| x.abs());
+    lanes.into_iter().chain(rest).fold(0.0f64, f64::max)
+}
+
+/// Pivots per block of [`gauss_jordan_body`]. Four multiplier columns of a 36-state model fill 18 of
+/// AVX-512's 32 registers; every other column is then read and written once per four pivots.
+const GJ_BLOCK: usize = 4;
+
+/// Pivots k0..k0 + B of Gauss-Jordan elimination. First the panel, columns k0..k0 + B, is eliminated
+/// one pivot after the other, recording each pivot's multiplier column f_i and 1 / pivot. Then every
+/// other column (of m and rhs) takes the B steps in one pass: the step-i factor t_i = col[k0 + i] /
+/// pivot_i needs only the panel rows of the column, which are carried along as scalars through the
+/// steps before it, and the full-length update col -= f_0 t_0 + ... + f_(B-1) t_(B-1) follows, row
+/// by row in step order, before the panel rows take their carried values. A row interchange of step
+/// i is applied at once to every column and to the multiplier columns already recorded, whose
+/// pending updates then meet the rows where the one-pivot-at-a-time order would have put them.
+#[inline(always)]
+fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FMA: bool>(
+    m: &mut [[f64; NX]; NX],
+    rhs: &mut [[f64; NX]; NU],
+    k0: usize,
+    tiny: f64,
+    perm: &mut [usize; NX],
+) -> bool {
+    let mut f = [[0.0f64; NX]; B];
+    let mut inv = [0.0f64; B];
+    for i in 0..B {
+        let k = k0 + i;
+        // The first row of the largest |m_rk|, r >= k, found in two vectorisable passes (a running
+        // arg-max is a serial chain). A NaN on the diagonal fails as the pivot it would stay.
+        if m[k][k].is_nan() {
+            return false;
+        }
+        let best = largest_abs(&m[k][k..]);
+        let p = k + m[k][k..].iter().position(|v| v.abs() == best).unwrap_or(0);
+        perm[k] = p;
+        if p != k {
+            m.iter_mut().for_each(|c| c.swap(k, p));
+            rhs.iter_mut().for_each(|c| c.swap(k, p));
+            f[..i].iter_mut().for_each(|c| c.swap(k, p));
+        }
+        let pivot = m[k][k];
+        if !(pivot.is_finite() && pivot.abs() > tiny) {
+            return false;
+        }
+        inv[i] = 1.0 / pivot;
+        f[i] = m[k];
+        f[i][k] = 0.0;
+        for j in (k0..k0 + B).filter(|&j| j != k) {
+            let col = &mut m[j];
+            let t = col[k] * inv[i];
+            for r in 0..NX {
+                col[r] = madd::<FMA>(-f[i][r], t, col[r]);
+            }
+            col[k] = t;
+        }
+        for (c, fr) in m[k].iter_mut().zip(&f[i]) {
+            *c = -fr * inv[i];
+        }
+        m[k][k] = inv[i];
+    }
+    // Plain loops: a closure handed to an iterator adaptor would be compiled outside this function's
+    // target features, with `mul_add` a library call.
+    let (before, rest) = m.split_at_mut(k0);
+    for col in before
+        .iter_mut()
+        .chain(&mut rest[B..])
+        .chain(rhs.iter_mut())
+    {
+        gauss_jordan_update::<NX, B, FMA>(col, &f, &inv, k0);
+    }
+    true
+}
+
+/// The B steps of one [`gauss_jordan_block`] on one column outside its panel.
+#[inline(always)]
+fn gauss_jordan_update<const NX: usize, const B: usize, const FMA: bool>(
+    col: &mut [f64; NX],
+    f: &[[f64; NX]; B],
+    inv: &[f64; B],
+    k0: usize,
+) {
+    let mut carried = [0.0f64; B];
+    carried.copy_from_slice(&col[k0..k0 + B]);
+    let mut t = [0.0f64; B];
+    for i in 0..B {
+        t[i] = carried[i] * inv[i];
+        for i2 in 0..B {
+            if i2 != i {
+                carried[i2] = madd::<FMA>(-f[i][k0 + i2], t[i], carried[i2]);
+            }
+        }
+        carried[i] = t[i];
+    }
+    for r in 0..NX {
+        let mut v = col[r];
+        for i in 0..B {
+            v = madd::<FMA>(-f[i][r], t[i], v);
+        }
+        col[r] = v;
+    }
+    col[k0..k0 + B].copy_from_slice(&carried);
 }
 
 /// The compiled variants of [`gauss_jordan_body`], as in [`crate::kernels`]: baseline, AVX2 + FMA and
@@ -774,6 +865,85 @@ mod tests {
             );
             assert!((m * b - rhs).amax() < 1e-12, "{name}: m x = rhs");
         }
+    }
+
+    /// Gauss-Jordan one pivot at a time, the order [`gauss_jordan_block`] reproduces.
+    fn one_pivot_at_a_time<const NX: usize, const NU: usize, const FMA: bool>(
+        m: &mut [[f64; NX]; NX],
+        rhs: &mut [[f64; NX]; NU],
+    ) -> bool {
+        let tiny =
+            NX as f64 * f64::EPSILON * m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
+        let mut perm = [0usize; NX];
+        for k in 0..NX {
+            let (mut p, mut best) = (k, m[k][k].abs());
+            for (i, v) in m[k].iter().enumerate().skip(k + 1) {
+                if v.abs() > best {
+                    (p, best) = (i, v.abs());
+                }
+            }
+            perm[k] = p;
+            m.iter_mut().for_each(|c| c.swap(k, p));
+            rhs.iter_mut().for_each(|c| c.swap(k, p));
+            let pivot = m[k][k];
+            if !(pivot.is_finite() && pivot.abs() > tiny) {
+                return false;
+            }
+            let inv = 1.0 / pivot;
+            let mut f = m[k];
+            f[k] = 0.0;
+            let others = m
+                .iter_mut()
+                .enumerate()
+                .filter(|(j, _)| *j != k)
+                .map(|(_, c)| c);
+            for col in others.chain(rhs.iter_mut()) {
+                let t = col[k] * inv;
+                for i in 0..NX {
+                    col[i] = madd::<FMA>(-f[i], t, col[i]);
+                }
+                col[k] = t;
+            }
+            for (c, fi) in m[k].iter_mut().zip(&f) {
+                *c = -fi * inv;
+            }
+            m[k][k] = inv;
+        }
+        for k in (0..NX).rev() {
+            m.swap(k, perm[k]);
+        }
+        true
+    }
+
+    #[test]
+    fn blocked_gauss_jordan_equals_one_pivot_at_a_time_bit_for_bit() {
+        // 37 states: nine blocks of four and a last pivot alone; rows interchanged at most pivots
+        // (a weak diagonal against a strong band below it).
+        let m = SMatrix::<f64, 37, 37>::from_fn(|i, j| {
+            let w = ((i * 13 + j * 29) % 17) as f64 / 8.0 - 1.0;
+            match i as isize - j as isize {
+                0 => 0.1 * w,
+                1..=3 => 5.0 + w,
+                _ => w,
+            }
+        });
+        let rhs = SMatrix::<f64, 37, 5>::from_fn(|i, j| ((i + 3 * j) % 7) as f64 - 3.0);
+        fn bits<const R: usize, const C: usize>(m: &[[f64; R]; C]) -> Vec<u64> {
+            m.iter().flatten().map(|v| v.to_bits()).collect()
+        }
+        let (mut a, mut b) = (m.data.0, rhs.data.0);
+        let (mut a_ref, mut b_ref) = (m.data.0, rhs.data.0);
+        assert!(gauss_jordan_body::<37, 5, false>(&mut a, &mut b));
+        assert!(one_pivot_at_a_time::<37, 5, false>(&mut a_ref, &mut b_ref));
+        assert_eq!((bits(&a), bits(&b)), (bits(&a_ref), bits(&b_ref)));
+        let (mut a, mut b) = (m.data.0, rhs.data.0);
+        let (mut a_ref, mut b_ref) = (m.data.0, rhs.data.0);
+        assert!(gauss_jordan_body::<37, 5, true>(&mut a, &mut b));
+        assert!(one_pivot_at_a_time::<37, 5, true>(&mut a_ref, &mut b_ref));
+        assert_eq!((bits(&a), bits(&b)), (bits(&a_ref), bits(&b_ref)));
+        // And it is the inverse.
+        let inv = SMatrix::<f64, 37, 37>::from_data(nalgebra::ArrayStorage(a));
+        assert!((m * inv - SMatrix::<f64, 37, 37>::identity()).amax() < 1e-10);
     }
 
     #[test]
