@@ -997,6 +997,33 @@ pub fn tr_mul_vec<const M: usize, const N: usize>(
     dispatch!(Isa::detect(), gemv_t_v(a, x, y))
 }
 
+/// Whether the symmetric H (lower triangle read) is positive definite: its Cholesky factorisation
+/// succeeds, exactly where nalgebra's `Cholesky::new` does, without that one's copies and generic
+/// loops (the solver checks every stage's R_n each iteration).
+pub fn is_positive_definite<const N: usize>(h: &SMatrix<f64, N, N>) -> bool {
+    let mut l = [[0.0; N]; N];
+    let mut inv_diag = [0.0; N];
+    cholesky_lower::<N, false>(&h.data.0, &mut l, &mut inv_diag)
+}
+
+/// Whether every entry of `v` is finite, in one branch-free pass that vectorises (eight running
+/// sums of x - x, which is 0 for a finite x and NaN otherwise), where `iter().all(is_finite)`
+/// tests and branches at every entry.
+pub fn all_finite(v: &[f64]) -> bool {
+    let mut lanes = [0.0f64; 8];
+    let mut chunks = v.chunks_exact(8);
+    for c in &mut chunks {
+        for (l, x) in lanes.iter_mut().zip(c) {
+            *l += x - x;
+        }
+    }
+    chunks
+        .remainder()
+        .iter()
+        .chain(&lanes)
+        .all(|x| x.is_finite())
+}
+
 /// X = -Y H^{-1} for a symmetric positive definite H (Cholesky, lower triangle of H read), with
 /// the R right-hand sides as the rows of Y (R x N). For the sweep: Y = G^T gives L^T = -G^T H^{-1},
 /// the transposed gain. Returns `false` (X untouched) when H is not positive definite.

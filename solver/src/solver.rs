@@ -838,7 +838,7 @@ pub(crate) fn ms(t: Instant) -> f64 {
 }
 
 pub(crate) fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
-    m.iter().all(|v| v.is_finite())
+    crate::kernels::all_finite(m.as_slice())
 }
 
 fn check_len(what: &'static str, found: usize, expected: usize) -> Result<(), SolverError> {
@@ -1107,7 +1107,7 @@ fn checked_stage_quadratic<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
         && all_finite(&m.hess_ux);
     if !finite {
         Some(CostError::NonFinite)
-    } else if m.hess_uu.cholesky().is_none() {
+    } else if !crate::kernels::is_positive_definite(&m.hess_uu) {
         Some(CostError::RNotPositiveDefinite)
     } else {
         None

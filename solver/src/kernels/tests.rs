@@ -150,6 +150,38 @@ fn cholesky_solve_matches_nalgebra_and_rejects_indefinite() {
     assert!(!neg_solve_right_spd(&bad, &y, &mut x));
 }
 
+#[test]
+fn positive_definiteness_agrees_with_nalgebra_cholesky() {
+    let mut rng = Rng(29);
+    for k in 0..40 {
+        // Shifts around the boundary: some definite, some indefinite.
+        let m = rng.mat::<12, 12>();
+        let h = m * m.transpose() - SMatrix::<f64, 12, 12>::identity() * (0.05 * k as f64);
+        assert_eq!(
+            is_positive_definite(&h),
+            h.cholesky().is_some(),
+            "shift {k}"
+        );
+    }
+    let mut h = rng.spd::<12>();
+    assert!(is_positive_definite(&h));
+    h[(7, 7)] = f64::NAN;
+    assert!(!is_positive_definite(&h));
+}
+
+#[test]
+fn all_finite_finds_any_non_finite_entry_at_any_position() {
+    let v: Vec<f64> = (0..37).map(|i| i as f64 * 1e300).collect();
+    assert!(all_finite(&v) && all_finite(&[]));
+    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        for i in [0, 5, 31, 32, 36] {
+            let mut w = v.clone();
+            w[i] = bad;
+            assert!(!all_finite(&w), "{bad} at {i}");
+        }
+    }
+}
+
 /// One-stage problem with random data, S_N symmetric positive definite.
 fn one_stage<const NX: usize, const NU: usize>(rng: &mut Rng) -> LqProblem<NX, NU> {
     let mut p = LqProblem::<NX, NU>::zeros(1);
