@@ -1007,14 +1007,14 @@ pub fn is_positive_definite<const N: usize>(h: &SMatrix<f64, N, N>) -> bool {
 }
 
 /// Whether every entry of `v` is finite, in one branch-free pass that vectorises (eight running
-/// sums of x - x, which is 0 for a finite x and NaN otherwise), where `iter().all(is_finite)`
+/// sums of x * 0, which is 0 for a finite x and NaN otherwise), where `iter().all(is_finite)`
 /// tests and branches at every entry.
 pub fn all_finite(v: &[f64]) -> bool {
     let mut lanes = [0.0f64; 8];
     let mut chunks = v.chunks_exact(8);
     for c in &mut chunks {
         for (l, x) in lanes.iter_mut().zip(c) {
-            *l += x - x;
+            *l += x * 0.0;
         }
     }
     chunks
