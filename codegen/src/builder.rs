@@ -112,6 +112,11 @@ pub struct ModelReport {
     /// Pieces `f_jac` was split into, and values carried between them.
     pub pieces: usize,
     pub workspace: usize,
+    /// Jacobian columns that `f_jac` finishes with its solve kernel (a model's deferred solve,
+    /// [`crate::DeferredSolve`]; 0 without one), and the kernel's statements per column. Without a
+    /// kernel those solves are part of the straight-line statements and operations above.
+    pub solve_columns: usize,
+    pub solve_statements: usize,
     /// Comparisons on traced values (frozen at the trace point); non-zero means the model branches.
     pub frozen_comparisons: usize,
     /// Lines and bytes of the generated file.
@@ -129,6 +134,10 @@ trait Queued {
     fn trace_point(&self) -> Vec<f64>;
     fn trace_f(&self, point: &[f64]) -> Result<Graph, TraceError>;
     fn trace_f_jac(&self, point: &[f64], seeding: Seeding) -> Result<Graph, TraceError>;
+    fn trace_f_jac_deferred(
+        &self,
+        point: &[f64],
+    ) -> Result<Option<(Graph, crate::DeferredSolve)>, TraceError>;
 }
 
 impl<M: GenericModel> Queued for M {
@@ -149,6 +158,12 @@ impl<M: GenericModel> Queued for M {
     }
     fn trace_f_jac(&self, point: &[f64], seeding: Seeding) -> Result<Graph, TraceError> {
         derive::trace_f_jac(self, point, seeding)
+    }
+    fn trace_f_jac_deferred(
+        &self,
+        point: &[f64],
+    ) -> Result<Option<(Graph, crate::DeferredSolve)>, TraceError> {
+        derive::trace_f_jac_deferred(self, point)
     }
 }
 
@@ -316,7 +331,10 @@ impl<'a> Builder<'a> {
                 nx + nu
             )));
         }
-        let traced = |f: &dyn Fn() -> Result<Graph, TraceError>| -> Result<Graph, BuildError> {
+        fn traced_as<R>(
+            name: &str,
+            f: &dyn Fn() -> Result<R, TraceError>,
+        ) -> Result<R, BuildError> {
             match catch_unwind(AssertUnwindSafe(f)) {
                 Ok(Ok(g)) => Ok(g),
                 Ok(Err(TraceError::NanConstant)) => Err(BuildError::NanConstant {
@@ -335,7 +353,8 @@ impl<'a> Builder<'a> {
                         .unwrap_or_default(),
                 }),
             }
-        };
+        }
+        let traced = |f: &dyn Fn() -> Result<Graph, TraceError>| traced_as(name, f);
         let layout = Layout { nx, nu };
         let f_graph = traced(&|| m.trace_f(&point))?;
         let full = traced(&|| m.trace_f_jac(&point, self.seeding))?;
@@ -352,13 +371,36 @@ impl<'a> Builder<'a> {
             });
         }
         let all: Vec<usize> = (0..layout.len()).collect();
-        let f_jac = full.pruned(&all);
+        // With a deferred solve, f_jac is the graph up to the solves (plus the factor) and a kernel.
+        let deferred = traced_as(name, &|| m.trace_f_jac_deferred(&point))?;
+        let (f_jac, plan) = match deferred {
+            Some((g, spec)) => {
+                if spec.n == 0 || spec.row + spec.n > nx {
+                    return Err(dims(format!(
+                        "deferred solve of {} unknowns at row {} does not fit {nx} states",
+                        spec.n, spec.row
+                    )));
+                }
+                if g.outputs().len() != layout.len() + spec.factor_len() {
+                    return Err(dims(format!(
+                        "eval_jacobian_rhs produced {} outputs, expected {}",
+                        g.outputs().len(),
+                        layout.len() + spec.factor_len()
+                    )));
+                }
+                let g = g.pruned(&(0..g.outputs().len()).collect::<Vec<_>>());
+                let plan = emit::SolvePlan::new(spec, &g, layout);
+                (g, Some(plan))
+            }
+            None => (full.pruned(&all), None),
+        };
         let f_only = f_graph.pruned(&(0..nx).collect::<Vec<_>>());
         let jac_idx: Vec<usize> = layout.a().chain(layout.b()).collect();
         let jac_only = full.pruned(&jac_idx);
         // A separate `jac` duplicates its code (compile time grows with it) to save f_jac's share of f:
         // worth it only when that share is at least a quarter.
-        let separate_jac = jac_only.op_count() * 4 <= f_jac.op_count() * 3;
+        // (With a deferred solve `jac` would need the kernel too: it calls f_jac.)
+        let separate_jac = plan.is_none() && jac_only.op_count() * 4 <= f_jac.op_count() * 3;
         let nnz = |range: std::ops::Range<usize>| {
             range
                 .filter(|&k| !matches!(full.outputs()[k], Operand::Const(c) if c == 0.0))
@@ -373,14 +415,20 @@ impl<'a> Builder<'a> {
             layout,
             &[Block::F],
             self.split,
+            None,
         );
         let (f_jac_items, f_jac_stats) = emit::function(
             "f_jac",
             " f(x, u) with A_c = df/dx and B_c = df/du (column-major: `a[j][i]` = df_i/dx_j).",
             &f_jac,
             layout,
-            &[Block::F, Block::A, Block::B],
+            if plan.is_some() {
+                &[Block::F, Block::A, Block::B, Block::Factor]
+            } else {
+                &[Block::F, Block::A, Block::B]
+            },
             self.split,
+            plan.as_ref(),
         );
         let nxl = Literal::usize_unsuffixed(nx);
         let nul = Literal::usize_unsuffixed(nu);
@@ -393,6 +441,7 @@ impl<'a> Builder<'a> {
                 layout,
                 &[Block::A, Block::B],
                 self.split,
+                None,
             );
             (items, Some(stats))
         } else {
@@ -496,6 +545,13 @@ impl<'a> Builder<'a> {
             nx * nx,
             nx * nu,
         );
+        if f_jac_stats.solve_columns > 0 {
+            header.push_str(&format!(
+                "// f_jac then solves {} Jacobian columns with the factored mass matrix in a kernel of {} \
+                 statements per column.\n",
+                f_jac_stats.solve_columns, f_jac_stats.solve_statements,
+            ));
+        }
         match &self.refresh_hint {
             Some(cmd) => header.push_str(&format!("// Do not edit; refresh with `{cmd}`.\n\n")),
             None => header.push_str("// Do not edit.\n\n"),
@@ -521,6 +577,8 @@ impl<'a> Builder<'a> {
             nnz_b,
             pieces: f_jac_stats.pieces,
             workspace: f_jac_stats.workspace,
+            solve_columns: f_jac_stats.solve_columns,
+            solve_statements: f_jac_stats.solve_statements,
             frozen_comparisons: full.frozen_comparisons(),
             lines: contents.lines().count(),
             bytes: contents.len(),

@@ -4,7 +4,7 @@
 //! graph: a seed that is a constant zero folds away at the first product.
 
 use crate::trace::{self, Graph, TraceError, Tracer};
-use crate::GenericModel;
+use crate::{DeferredSolve, GenericModel};
 use nalgebra::{Const, U1};
 use num_dual::{Derivative, Dual, DualSVec};
 
@@ -102,6 +102,41 @@ pub fn trace_f_jac<M: GenericModel>(
         out[..nx].copy_from_slice(&f);
         out
     })
+}
+
+/// Traces the model's Jacobian route without its final solves
+/// ([`GenericModel::eval_jacobian_rhs`]), if it has one: outputs in [`Layout`] order (the solved
+/// rows of A_c and B_c holding right-hand sides), then the factor
+/// ([`DeferredSolve::factor_len`] entries). The emitted code finishes with the solves; f is the
+/// route's f, as in [`trace_f_jac`].
+pub fn trace_f_jac_deferred<M: GenericModel>(
+    model: &M,
+    point: &[f64],
+) -> Result<Option<(Graph, DeferredSolve)>, TraceError> {
+    let (nx, nu) = (model.nx(), model.nu());
+    check_point(point, nx + nu)?;
+    let Some(solve) = model.deferred_solve() else {
+        return Ok(None);
+    };
+    let mut provided = true;
+    let graph = trace::trace(point, true, |inputs| {
+        let zero = Tracer::constant(0.0);
+        let (mut f, mut a, mut b) = (vec![zero; nx], vec![zero; nx * nx], vec![zero; nx * nu]);
+        let mut factor = vec![zero; solve.factor_len()];
+        provided = model.eval_jacobian_rhs(
+            &inputs[..nx],
+            &inputs[nx..],
+            &mut f,
+            &mut a,
+            &mut b,
+            &mut factor,
+        );
+        f.extend(a);
+        f.extend(b);
+        f.extend(factor);
+        f
+    })?;
+    Ok(provided.then_some((graph, solve)))
 }
 
 /// The model's own Jacobian route ([`GenericModel::eval_jacobians`]) traced, if it has one.

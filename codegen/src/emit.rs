@@ -30,6 +30,9 @@ pub(crate) enum Block {
     F,
     A,
     B,
+    /// The factor of a deferred solve ([`SolvePlan`]): a local array of the entry function, not a
+    /// parameter.
+    Factor,
 }
 
 impl Block {
@@ -38,6 +41,7 @@ impl Block {
             Block::F => format_ident!("xdot"),
             Block::A => format_ident!("a"),
             Block::B => format_ident!("b"),
+            Block::Factor => format_ident!("fac"),
         }
     }
 }
@@ -54,6 +58,260 @@ pub struct FunctionStats {
     /// Size of the workspace carrying values between pieces (slots are reused once their last reader
     /// has run).
     pub workspace: usize,
+    /// Jacobian columns finished by the emitted solve kernel ([`SolvePlan`]; 0 without one).
+    pub solve_columns: usize,
+    /// Statements of that kernel for one column (the FMA instance runs them on four columns at once).
+    pub solve_statements: usize,
+}
+
+/// A deferred solve ([`crate::DeferredSolve`]) as the emitter finishes it: the graph's outputs are
+/// f, A, B, then the factor; the columns listed (A's `0..nx`, then B's as `nx + k`) are solved in
+/// place at rows `row..row + n` after the straight-line code has run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct SolvePlan {
+    pub spec: crate::DeferredSolve,
+    pub columns: Vec<usize>,
+}
+
+impl SolvePlan {
+    /// The plan for `graph` (outputs in [`Layout`] order then the factor): every column with a
+    /// right-hand side that is not structurally zero (a zero one solves to zero, which it already is).
+    pub fn new(spec: crate::DeferredSolve, graph: &Graph, layout: Layout) -> SolvePlan {
+        let nx = layout.nx;
+        let rows = spec.row..spec.row + spec.n;
+        let columns = (0..nx + layout.nu)
+            .filter(|&j| {
+                rows.clone().any(|i| {
+                    let k = nx + j * nx + i;
+                    !matches!(graph.outputs()[k], Operand::Const(c) if c == 0.0)
+                })
+            })
+            .collect();
+        SolvePlan { spec, columns }
+    }
+}
+
+/// The solve kernel of `name` for `plan`: `name_solve_plain` (one column at a time, any CPU) and, for
+/// generic (`FMA`) code on x86-64, `name_solve_fma`, which runs four columns at once in AVX2 lanes.
+/// Entries of `U` that the graph leaves as constant zeros are skipped: a kinematic tree's factor
+/// has none across branches. Returns the items and the statements per column.
+///
+/// Each column's solve is a chain of dependent multiply-adds, so the vector kernel orders each
+/// row's terms so that the unknown just computed comes last (the others can start early) and
+/// gathers the lanes straight from the four columns (staging them through memory stalls on store
+/// forwarding).
+fn solve_items(
+    name: &str,
+    plan: &SolvePlan,
+    graph: &Graph,
+    layout: Layout,
+    generic: bool,
+) -> (TokenStream, usize) {
+    let (nx, nu) = (layout.nx, layout.nu);
+    let (n, row) = (plan.spec.n, plan.spec.row);
+    let base = nx * (1 + nx + nu);
+    let nonzero = |i: usize, j: usize| {
+        let k = base + crate::DeferredSolve::u_index(i, j);
+        !matches!(graph.outputs()[k], Operand::Const(c) if c == 0.0)
+    };
+    let lit = Literal::usize_unsuffixed;
+    let diag = |i: usize| lit(n * (n - 1) / 2 + i);
+    let u_at = |i: usize, j: usize| lit(crate::DeferredSolve::u_index(i, j));
+    // Scalar solve of one column, in the order of the generic code.
+    let mut scalar = Vec::new();
+    for i in (0..n).rev() {
+        for k in (i + 1)..n {
+            if nonzero(k, i) {
+                let (ci, ck, p) = (lit(row + i), lit(row + k), u_at(k, i));
+                scalar.push(quote!(c[#ci] -= fac[#p] * c[#ck];));
+            }
+        }
+    }
+    for i in 0..n {
+        let (ci, d) = (lit(row + i), diag(i));
+        scalar.push(quote!(c[#ci] *= fac[#d];));
+    }
+    for i in 0..n {
+        for j in 0..i {
+            if nonzero(i, j) {
+                let (ci, cj, p) = (lit(row + i), lit(row + j), u_at(i, j));
+                scalar.push(quote!(c[#ci] -= fac[#p] * c[#cj];));
+            }
+        }
+    }
+    let per_column = scalar.len();
+    let nxl = lit(nx);
+    let nul = lit(nu);
+    let nfl = lit(plan.spec.factor_len());
+    let cols: Vec<Literal> = plan.columns.iter().map(|&j| lit(j)).collect();
+    let ncols = lit(plan.columns.len());
+    let plain = format_ident!("{}_solve_plain", name);
+    let doc = format!(
+        " Finishes `{name}`: solves the mass-matrix system `U^T D U j = r` in place at rows {row}..{}          of the listed columns of `a` (then `b` as `{nx} + k`), with the factor `fac` the          straight-line code computed.",
+        row + n
+    );
+    let mut items = quote! {
+        #[doc = #doc]
+        #[cfg(not(target_arch = "x86_64"))]
+        #[inline(never)]
+        fn #plain(fac: &[f64; #nfl], a: &mut [[f64; #nxl]; #nxl], b: &mut [[f64; #nxl]; #nul]) {
+            const COLUMNS: [usize; #ncols] = [#(#cols),*];
+            for &j in &COLUMNS {
+                let c = if j < #nxl { &mut a[j] } else { &mut b[j - #nxl] };
+                #(#scalar)*
+            }
+        }
+    };
+    if !plan.columns.is_empty() {
+        // x86-64 always has SSE2: the portable instance solves two columns at once with separate
+        // multiplies and subtractions (rounded as the scalar code rounds them).
+        let sse2 = lanes_kernel(plan, Lanes::Sse2, nx, &nonzero);
+        let name_sse2 = format_ident!("{}_solve_sse2", name);
+        let doc = format!(" `{name}_solve_plain` on two columns at once (SSE2 lanes), for x86-64.");
+        items.extend(quote! {
+            #[doc = #doc]
+            #[cfg(target_arch = "x86_64")]
+            #[inline(never)]
+            fn #name_sse2(fac: &[f64; #nfl], a: &mut [[f64; #nxl]; #nxl], b: &mut [[f64; #nxl]; #nul]) {
+                #sse2
+            }
+        });
+        if generic {
+            let avx = lanes_kernel(plan, Lanes::Avx2Fma, nx, &nonzero);
+            let vector = format_ident!("{}_solve_fma", name);
+            let vdoc = format!(
+                " `{name}_solve_plain` on four columns at once (AVX2 lanes, fused multiply-adds)."
+            );
+            let fma = fma_attrs();
+            items.extend(quote! {
+                #[doc = #vdoc]
+                #fma
+                #[inline(never)]
+                fn #vector(fac: &[f64; #nfl], a: &mut [[f64; #nxl]; #nxl], b: &mut [[f64; #nxl]; #nul]) {
+                    #avx
+                }
+            });
+        }
+    }
+    (items, per_column)
+}
+
+/// The vector units a solve kernel runs on.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Lanes {
+    /// Two columns per `__m128d`, multiply then subtract.
+    Sse2,
+    /// Four columns per `__m256d`, fused.
+    Avx2Fma,
+}
+
+/// The body of a solve kernel on SIMD lanes, one column per lane: the columns go in groups of
+/// `lanes` (the last group repeats its last column, whose result is then written twice, alike),
+/// each group gathered from its columns, solved in registers and scattered back. Each row's terms
+/// are ordered so that the unknown computed last is used last: the solve is a chain of dependent
+/// multiply-adds, and the other terms can then start early. Gathering straight from the columns
+/// matters too: staging the lanes through memory stalls on store forwarding.
+fn lanes_kernel(
+    plan: &SolvePlan,
+    kind: Lanes,
+    nx: usize,
+    nonzero: &dyn Fn(usize, usize) -> bool,
+) -> TokenStream {
+    let (n, row) = (plan.spec.n, plan.spec.row);
+    let lit = Literal::usize_unsuffixed;
+    let nxl = lit(nx);
+    let width = match kind {
+        Lanes::Sse2 => 2,
+        Lanes::Avx2Fma => 4,
+    };
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for chunk in plan.columns.chunks(width) {
+        let mut g = vec![chunk[chunk.len() - 1]; width];
+        g[..chunk.len()].copy_from_slice(chunk);
+        groups.push(g);
+    }
+    let ng = lit(groups.len());
+    let wl = lit(width);
+    let group_lits = groups.iter().map(|g| {
+        let g = g.iter().map(|&j| lit(j));
+        quote!([#(#g),*])
+    });
+    let v = |i: usize| format_ident!("v{}", i);
+    let c = |l: usize| format_ident!("c{}", l);
+    let u_at = |i: usize, j: usize| lit(crate::DeferredSolve::u_index(i, j));
+    let diag = |i: usize| lit(n * (n - 1) / 2 + i);
+    let (vty, splat, mul) = match kind {
+        Lanes::Sse2 => (quote!(__m128d), quote!(_mm_set1_pd), quote!(_mm_mul_pd)),
+        Lanes::Avx2Fma => (
+            quote!(__m256d),
+            quote!(_mm256_set1_pd),
+            quote!(_mm256_mul_pd),
+        ),
+    };
+    // v_i -= fac[p] * v_k
+    let update = |vi: &Ident, vk: &Ident, p: Literal| match kind {
+        Lanes::Sse2 => quote!(#vi = _mm_sub_pd(#vi, _mm_mul_pd(_mm_set1_pd(fac[#p]), #vk));),
+        Lanes::Avx2Fma => quote!(#vi = _mm256_fnmadd_pd(_mm256_set1_pd(fac[#p]), #vk, #vi);),
+    };
+    let mut body = Vec::new();
+    for l in 0..width {
+        let (cl, ll) = (c(l), lit(l));
+        body.push(quote! {
+            let #cl: *mut f64 = if g[#ll] < #nxl { pa.add(g[#ll]) } else { pb.add(g[#ll] - #nxl) }.cast();
+        });
+    }
+    for i in 0..n {
+        let (vi, ri) = (v(i), lit(row + i));
+        let gather = match kind {
+            Lanes::Sse2 => quote!(_mm_set_pd(*c1.add(#ri), *c0.add(#ri))),
+            Lanes::Avx2Fma => {
+                quote!(_mm256_set_pd(*c3.add(#ri), *c2.add(#ri), *c1.add(#ri), *c0.add(#ri)))
+            }
+        };
+        body.push(quote!(let mut #vi = #gather;));
+    }
+    for i in (0..n).rev() {
+        for k in ((i + 1)..n).rev() {
+            if nonzero(k, i) {
+                body.push(update(&v(i), &v(k), u_at(k, i)));
+            }
+        }
+    }
+    for i in 0..n {
+        let (vi, d) = (v(i), diag(i));
+        body.push(quote!(#vi = #mul(#splat(fac[#d]), #vi);));
+    }
+    for i in 0..n {
+        for j in 0..i {
+            if nonzero(i, j) {
+                body.push(update(&v(i), &v(j), u_at(i, j)));
+            }
+        }
+    }
+    for i in 0..n {
+        let (vi, ri) = (v(i), lit(row + i));
+        let stores = (0..width).map(|l| {
+            let (cl, ll) = (c(l), lit(l));
+            quote!(*#cl.add(#ri) = t[#ll];)
+        });
+        body.push(quote! {
+            let t = ::core::mem::transmute::<#vty, [f64; #wl]>(#vi);
+            #(#stores)*
+        });
+    }
+    quote! {
+        use ::core::arch::x86_64::*;
+        const GROUPS: [[usize; #wl]; #ng] = [#(#group_lits),*];
+        let (pa, pb) = (a.as_mut_ptr(), b.as_mut_ptr());
+        for g in &GROUPS {
+            // SAFETY: the generator lists only columns below NX + NU, so each pointer is a column
+            // of `a` or `b` (borrowed mutably here) and every row read or written is below NX;
+            // a vector register is its `f64` lanes, lowest first.
+            unsafe {
+                #(#body)*
+            }
+        }
+    }
 }
 
 /// A float literal that round-trips exactly; infinities become `f64::INFINITY` (a literal cannot
@@ -105,7 +363,7 @@ struct Uses {
     u: bool,
     w_read: bool,
     w_write: bool,
-    out: [bool; 3],
+    out: [bool; 4],
 }
 
 impl Uses {
@@ -114,7 +372,7 @@ impl Uses {
         self.u |= o.u;
         self.w_read |= o.w_read;
         self.w_write |= o.w_write;
-        for k in 0..3 {
+        for k in 0..4 {
             self.out[k] |= o.out[k];
         }
     }
@@ -125,6 +383,7 @@ fn block_slot(b: Block) -> usize {
         Block::F => 0,
         Block::A => 1,
         Block::B => 2,
+        Block::Factor => 3,
     }
 }
 
@@ -334,9 +593,11 @@ pub(crate) fn function(
     layout: Layout,
     blocks: &[Block],
     split: usize,
+    solve: Option<&SolvePlan>,
 ) -> (TokenStream, FunctionStats) {
     let nx = layout.nx;
     let split = split.max(1);
+    let factor_len = solve.map_or(0, |p| p.spec.factor_len());
     let graph = &graph.with_reciprocals();
     let nodes = graph.nodes();
     let (forms, needed) = forms(nodes, graph.outputs());
@@ -354,7 +615,8 @@ pub(crate) fn function(
     }
     let pieces = n_ops.div_ceil(split).max(1);
     let piece_of = |id: usize| ord[id] / split;
-    let single = pieces == 1;
+    // A deferred solve needs the factor array in the entry, which the pieces fill.
+    let single = pieces == 1 && solve.is_none();
     let generic = n_fused > 0;
 
     // Output targets: (lvalue, block) for each graph output.
@@ -364,10 +626,11 @@ pub(crate) fn function(
             Block::F => nx,
             Block::A => nx * nx,
             Block::B => nx * layout.nu,
+            Block::Factor => factor_len,
         };
         let p = blk.param();
         for k in 0..len {
-            let lv = if blk == Block::F {
+            let lv = if matches!(blk, Block::F | Block::Factor) {
                 let i = Literal::usize_unsuffixed(k);
                 quote!(#p[#i])
             } else {
@@ -426,8 +689,12 @@ pub(crate) fn function(
     let mut outputs_of: Vec<Vec<usize>> = vec![Vec::new(); nodes.len()];
     let mut entry_stmts = Vec::new();
     let mut entry_uses = Uses::default();
+    if solve.is_some() {
+        let nfl = Literal::usize_unsuffixed(factor_len);
+        entry_stmts.push(quote!(let mut fac = [0.0f64; #nfl];));
+    }
     // Zero-fill each block with a constant zero output first, then write the remaining entries.
-    for &blk in blocks {
+    for &blk in blocks.iter().filter(|b| **b != Block::Factor) {
         let has_zero = graph
             .outputs()
             .iter()
@@ -443,6 +710,7 @@ pub(crate) fn function(
                     let nul = Literal::usize_unsuffixed(layout.nu);
                     quote!([[0.0; #nxl]; #nul])
                 }
+                Block::Factor => unreachable!("filtered above"),
             };
             entry_stmts.push(quote!(*#p = #zero;));
             entry_uses.out[block_slot(blk)] = true;
@@ -566,10 +834,12 @@ pub(crate) fn function(
     let nxl = Literal::usize_unsuffixed(nx);
     let nul = Literal::usize_unsuffixed(layout.nu);
     let nwl = Literal::usize_unsuffixed(n_slots);
+    let nfl = Literal::usize_unsuffixed(factor_len);
     let out_ty = |b: Block| match b {
         Block::F => quote!([f64; #nxl]),
         Block::A => quote!([[f64; #nxl]; #nxl]),
         Block::B => quote!([[f64; #nxl]; #nul]),
+        Block::Factor => quote!([f64; #nfl]),
     };
     let lints = quote!(#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]);
     let fname = format_ident!("{}", name);
@@ -591,6 +861,7 @@ pub(crate) fn function(
             entry_plain.push(ws.clone());
             entry_fma.push(ws);
         }
+
         for (c, (stmts, uses)) in piece_stmts.into_iter().zip(&piece_uses).enumerate() {
             all.merge(*uses);
             let pname = format_ident!("{}_part_{}", name, c);
@@ -617,7 +888,12 @@ pub(crate) fn function(
                 if uses.out[block_slot(blk)] {
                     let p = blk.param();
                     let ty = out_ty(blk);
-                    param(quote!(#p: &mut #ty), quote!(#p), &p.to_string());
+                    let a = if blk == Block::Factor {
+                        quote!(&mut #p)
+                    } else {
+                        quote!(#p)
+                    };
+                    param(quote!(#p: &mut #ty), a, &p.to_string());
                 }
             }
             let piece_doc = format!(" Piece {c} of `{name}` (statements in trace order).");
@@ -658,6 +934,24 @@ pub(crate) fn function(
             }
         }
     }
+    let mut solve_statements = 0;
+    if let Some(plan) = solve.filter(|p| !p.columns.is_empty()) {
+        let (kernel, per_column) = solve_items(name, plan, graph, layout, generic);
+        items.push(kernel);
+        solve_statements = per_column;
+        let plain = format_ident!("{}_solve_plain", name);
+        let sse2 = format_ident!("{}_solve_sse2", name);
+        entry_plain.push(quote! {
+            #[cfg(target_arch = "x86_64")]
+            #sse2(&fac, a, b);
+            #[cfg(not(target_arch = "x86_64"))]
+            #plain(&fac, a, b);
+        });
+        if generic {
+            let vector = format_ident!("{}_solve_fma", name);
+            entry_fma.push(quote!(#vector(&fac, a, b);));
+        }
+    }
     let x_param = if all.x {
         format_ident!("x")
     } else {
@@ -674,7 +968,7 @@ pub(crate) fn function(
     ];
     let mut outer = vec![quote!(x: &[f64; #nxl]), quote!(u: &[f64; #nul])];
     let mut pass = vec![format_ident!("x"), format_ident!("u")];
-    for &blk in blocks {
+    for &blk in blocks.iter().filter(|b| **b != Block::Factor) {
         let p = blk.param();
         let ty = out_ty(blk);
         params.push(quote!(#p: &mut #ty));
@@ -750,6 +1044,8 @@ pub(crate) fn function(
             fused: n_fused,
             pieces,
             workspace: n_slots,
+            solve_columns: solve.map_or(0, |p| p.columns.len()),
+            solve_statements,
         },
     )
 }

@@ -18,5 +18,5 @@ pub mod trace;
 pub use builder::{BuildError, Builder, Generated, Integrator, ModelReport, DEFAULT_SPLIT};
 pub use derive::Seeding;
 pub use emit::FunctionStats;
-pub use model::GenericModel;
+pub use model::{DeferredSolve, GenericModel};
 pub use scalar::Scalar;

@@ -32,6 +32,34 @@ pub trait GenericModel {
         false
     }
 
+    /// The solve that [`GenericModel::eval_jacobian_rhs`] leaves to the emitted code, if the model
+    /// has such a route (default: none). See [`DeferredSolve`].
+    fn deferred_solve(&self) -> Option<DeferredSolve> {
+        None
+    }
+
+    /// [`GenericModel::eval_jacobians`] without its last step: for every column of `a_c` and `b_c`,
+    /// rows `row..row + n` of [`GenericModel::deferred_solve`] are left holding a right-hand side `r`
+    /// of the symmetric positive-definite system `U^T D U j = r` whose solution `j` is the
+    /// Jacobian there, and `factor` (length [`DeferredSolve::factor_len`]) receives `U` and `D^-1`
+    /// (layout in [`DeferredSolve`]); `xdot` and the other rows are final. The code generator then
+    /// emits the many solves as one small kernel run over all columns, vectorised across columns,
+    /// instead of straight-line code per column (HyQ: 48 solves were a quarter of `f_jac`'s
+    /// statements, and straight-line code runs at the rate its instructions are fetched). Returns
+    /// `false` when the model has no such route (the default).
+    fn eval_jacobian_rhs<T: Scalar>(
+        &self,
+        x: &[T],
+        u: &[T],
+        xdot: &mut [T],
+        a_c: &mut [T],
+        b_c: &mut [T],
+        factor: &mut [T],
+    ) -> bool {
+        let _ = (x, u, xdot, a_c, b_c, factor);
+        false
+    }
+
     /// Where the code generator evaluates the model while tracing it (states, then controls; length
     /// `nx + nu`). Only comparisons on traced values depend on it: they are decided at this point and
     /// frozen into the generated code, so a branch-free model gives the same code for any point. The
@@ -40,5 +68,29 @@ pub trait GenericModel {
         (0..self.nx() + self.nu())
             .map(|i| 0.1 + 0.01 * i as f64)
             .collect()
+    }
+}
+
+/// The symmetric positive-definite solve of [`GenericModel::eval_jacobian_rhs`]: `n` unknowns at rows
+/// `row..row + n` of every Jacobian column. The factor is stored as `U`'s strict lower triangle row by
+/// row (`(i, j)` with `j < i` at `i (i - 1) / 2 + j`, unit diagonal implied), then the diagonal `D^-1`
+/// (`n` entries): a column `r` is solved by `U^T y = r` from the last unknown up, `z = D^-1 y`
+/// entrywise, `U j = z` from the first unknown down. Entries of `U` that the trace leaves as constant
+/// zeros (a kinematic tree's cross-branch entries) are skipped by the emitted kernel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DeferredSolve {
+    pub n: usize,
+    pub row: usize,
+}
+
+impl DeferredSolve {
+    /// Length of the factor: `n (n - 1) / 2` entries of `U`, then `n` of the diagonal.
+    pub fn factor_len(&self) -> usize {
+        self.n * (self.n + 1) / 2
+    }
+
+    /// Position of `U[i][j]` (`j < i`) in the factor.
+    pub fn u_index(i: usize, j: usize) -> usize {
+        i * (i - 1) / 2 + j
     }
 }

@@ -88,7 +88,6 @@ pub struct JacobianWorkspace<T> {
     d2inv: Vec<T>,
     id: Vec<T>,
     acc: Vec<T>,
-    col: Vec<T>,
     xd: Vec<Dual<T>>,
     ad: Vec<Dual<T>>,
     od: Vec<Dual<T>>,
@@ -377,7 +376,6 @@ impl Robot {
             d2inv: vec![zero(); nv],
             id: vec![zero(); nv],
             acc: vec![zero(); nv],
-            col: vec![zero(); nv],
             xd: vec![zd(); nx],
             ad: vec![zd(); nv],
             od: vec![zd(); nx],
@@ -392,8 +390,31 @@ impl Robot {
     /// code generator can trace it whole (HyQ with snapped rotations: 43.7k traced operations
     /// against 60.1k for duals pushed through ABA, see the test
     /// `rnea_route_traces_and_is_smaller_than_duals_through_aba`); on `f64` it is a reference,
-    /// not fast.
+    /// not fast. It is [`Robot::eval_jacobian_rhs_with`] followed by the solves with `M` that the
+    /// code generator leaves to an emitted kernel.
     pub fn eval_jacobians_with<T: Scalar>(
+        &self,
+        jw: &mut JacobianWorkspace<T>,
+        x: &[T],
+        u: &[T],
+        f: &mut [T],
+        a_c: &mut [T],
+        b_c: &mut [T],
+    ) -> Result<(), RbdError> {
+        self.eval_jacobian_rhs_with(jw, x, u, f, a_c, b_c)?;
+        let (nx, nv) = (self.nx(), self.model.nv());
+        let npos = nx - nv;
+        for col in a_c.chunks_exact_mut(nx).chain(b_c.chunks_exact_mut(nx)) {
+            unit_solve(nv, &jw.m, &jw.d2inv, &mut col[npos..]);
+        }
+        Ok(())
+    }
+
+    /// [`Robot::eval_jacobians_with`] up to the solves with the mass matrix: `f` is final, and so
+    /// are the position rows of `A_c` and `B_c`; their velocity rows hold the right-hand sides
+    /// `-dID/dx_j` and `B e_k` (see [`GenericModel::eval_jacobian_rhs`]), and the workspace the
+    /// unit-diagonal factor of `M` ([`unit_diagonal`]).
+    pub fn eval_jacobian_rhs_with<T: Scalar>(
         &self,
         jw: &mut JacobianWorkspace<T>,
         x: &[T],
@@ -415,7 +436,6 @@ impl Robot {
             d2inv,
             id,
             acc,
-            col,
             xd,
             ad,
             od,
@@ -451,28 +471,18 @@ impl Robot {
             for i in 0..npos {
                 a_c[j * nx + i] = od[i].eps;
             }
-            // Velocity rows: -M^{-1} dID/dx_j at a fixed.
+            // Velocity rows: -dID/dx_j at a fixed (times M^{-1} by the caller).
             self.inverse_dynamics_with(wsd, xd, ad, &mut od[..nv])?;
             for i in 0..nv {
-                col[i] = -od[i].eps;
-            }
-            unit_solve(nv, m, d2inv, col);
-            for i in 0..nv {
-                a_c[j * nx + npos + i] = col[i];
+                a_c[j * nx + npos + i] = -od[i].eps;
             }
         }
         for k in 0..nu {
-            for c_i in col.iter_mut() {
-                *c_i = zero();
+            let col = &mut b_c[k * nx..(k + 1) * nx];
+            for v in col.iter_mut() {
+                *v = zero();
             }
-            col[self.control_index_in_state(k)] = c(1.0);
-            unit_solve(nv, m, d2inv, col);
-            for i in 0..npos {
-                b_c[k * nx + i] = zero();
-            }
-            for i in 0..nv {
-                b_c[k * nx + npos + i] = col[i];
-            }
+            col[npos + self.control_index_in_state(k)] = c(1.0);
         }
         Ok(())
     }
@@ -594,6 +604,49 @@ impl GenericModel for Robot {
             log::error!("{}: {e}", self.name);
             for v in xdot.iter_mut().chain(a_c.iter_mut()).chain(b_c.iter_mut()) {
                 *v = c(f64::NAN);
+            }
+        }
+        true
+    }
+    /// The mass-matrix solves of [`Robot::eval_jacobians_with`], at the velocity rows.
+    fn deferred_solve(&self) -> Option<crate::DeferredSolve> {
+        let nv = self.model.nv();
+        Some(crate::DeferredSolve {
+            n: nv,
+            row: self.nx() - nv,
+        })
+    }
+    /// [`Robot::eval_jacobian_rhs_with`], with the factor packed as [`crate::DeferredSolve`] says.
+    /// A dimension mismatch is logged and leaves NaN.
+    fn eval_jacobian_rhs<T: Scalar>(
+        &self,
+        x: &[T],
+        u: &[T],
+        xdot: &mut [T],
+        a_c: &mut [T],
+        b_c: &mut [T],
+        factor: &mut [T],
+    ) -> bool {
+        let nv = self.model.nv();
+        let mut jw = self.jacobian_workspace::<T>();
+        let packed = nv * (nv + 1) / 2;
+        let result = Self::check_len("factor", packed, factor.len())
+            .and_then(|()| self.eval_jacobian_rhs_with(&mut jw, x, u, xdot, a_c, b_c));
+        match result {
+            Ok(()) => {
+                for i in 0..nv {
+                    for j in 0..i {
+                        factor[crate::DeferredSolve::u_index(i, j)] = jw.m[i * nv + j];
+                    }
+                    factor[packed - nv + i] = jw.d2inv[i];
+                }
+            }
+            Err(e) => {
+                log::error!("{}: {e}", self.name);
+                let all = xdot.iter_mut().chain(a_c.iter_mut()).chain(b_c.iter_mut());
+                for v in all.chain(factor.iter_mut()) {
+                    *v = c(f64::NAN);
+                }
             }
         }
         true
