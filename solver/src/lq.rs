@@ -5,7 +5,7 @@
 //! that large states (NX = 36, NU = 12) live on the heap and the sweeps allocate nothing.
 
 use crate::cost::{StageQuadratic, TerminalQuadratic};
-use crate::kernels::{riccati_stage_in, StageInput, StageOutput, StageWork};
+use crate::kernels::{mul_vec, riccati_stage_in, Accum, StageInput, StageOutput, StageWork};
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 /// Data of the LQ subproblem: min sum_n l_n(dx_n, du_n) + l_N(dx_N) subject to
@@ -216,9 +216,14 @@ pub fn forward_sweep<const NX: usize, const NU: usize>(
     sol: &mut LqSolution<NX, NU>,
 ) {
     sol.dx[0].fill(0.0);
+    // The kernels' products read the matrices in place (`p.a[n] * dx` would copy A_n first).
     for n in 0..p.stages() {
-        let du = sol.ff[n] + sol.gain[n] * sol.dx[n];
-        sol.dx[n + 1] = p.a[n] * sol.dx[n] + p.b[n] * du + p.d[n];
+        let mut du = sol.ff[n];
+        mul_vec(&sol.gain[n], &sol.dx[n], &mut du, Accum::Add);
+        let mut next = p.d[n];
+        mul_vec(&p.a[n], &sol.dx[n], &mut next, Accum::Add);
+        mul_vec(&p.b[n], &du, &mut next, Accum::Add);
+        sol.dx[n + 1] = next;
         sol.du[n] = du;
     }
 }

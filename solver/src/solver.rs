@@ -689,9 +689,10 @@ where
             let lambda_max = (0..n)
                 .map(|i| {
                     // lambda = s + S dx, with S read in place (`S * dx` would copy it first).
-                    let mut s_dx = SVector::<f64, NX>::zeros();
-                    ws.sol.value_hess[i + 1].mul_to(&ws.sol.dx[i + 1], &mut s_dx);
-                    (ws.sol.value_grad[i + 1] + s_dx).amax()
+                    let mut lambda = ws.sol.value_grad[i + 1];
+                    let (s, dx) = (&ws.sol.value_hess[i + 1], &ws.sol.dx[i + 1]);
+                    crate::kernels::mul_vec(s, dx, &mut lambda, crate::kernels::Accum::Add);
+                    lambda.amax()
                 })
                 .fold(0.0, f64::max);
             st.merit_weight = st.merit_weight.max(2.0 * lambda_max);
@@ -938,8 +939,11 @@ pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: us
                 ds[j].fill(0.0);
                 if let Some(pl) = policy {
                     let g = s + j + 1;
-                    us[j + 1] =
-                        pl.u_ref[g] + pl.ff[g] * pl.alpha + pl.gain[g] * (next - pl.x_ref[g]);
+                    // The gain read in place (`pl.gain[g] * e` would copy it first).
+                    let mut u = pl.u_ref[g] + pl.ff[g] * pl.alpha;
+                    let e = next - pl.x_ref[g];
+                    crate::kernels::mul_vec(&pl.gain[g], &e, &mut u, crate::kernels::Accum::Add);
+                    us[j + 1] = u;
                 }
             } else {
                 if !all_finite(&next) {
