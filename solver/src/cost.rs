@@ -85,9 +85,45 @@ pub trait Cost<const NX: usize, const NU: usize>: Sync {
 pub struct QuadraticTrackingCost<const NX: usize, const NU: usize> {
     x_ref: Vec<SVector<f64, NX>>,
     u_ref: Vec<SVector<f64, NU>>,
-    q: Vec<SMatrix<f64, NX, NX>>,
-    r: Vec<SMatrix<f64, NU, NU>>,
+    q: StageWeights<SMatrix<f64, NX, NX>>,
+    r: StageWeights<SMatrix<f64, NU, NU>>,
     q_final: SMatrix<f64, NX, NX>,
+}
+
+/// The weights of all stages, held once when they are all equal: a time-invariant cost over a long
+/// horizon would otherwise keep N copies of Q (10 kB per stage at 36 states), and every
+/// quadratisation and cost evaluation would stream them through memory.
+#[derive(Debug, Clone)]
+enum StageWeights<M> {
+    Shared(M),
+    PerStage(Vec<M>),
+}
+
+impl<M: PartialEq> StageWeights<M> {
+    /// From one weight per stage (at least one).
+    fn new(mut w: Vec<M>) -> Self {
+        if w.windows(2).all(|p| p[0] == p[1]) {
+            w.truncate(1);
+            if let Some(m) = w.pop() {
+                return StageWeights::Shared(m);
+            }
+        }
+        StageWeights::PerStage(w)
+    }
+
+    fn stage(&self, n: usize) -> &M {
+        match self {
+            StageWeights::Shared(m) => m,
+            StageWeights::PerStage(w) => &w[n],
+        }
+    }
+
+    fn heap_bytes(&self) -> usize {
+        match self {
+            StageWeights::Shared(_) => 0,
+            StageWeights::PerStage(w) => std::mem::size_of_val(&w[..]),
+        }
+    }
 }
 
 impl<const NX: usize, const NU: usize> QuadraticTrackingCost<NX, NU> {
@@ -152,8 +188,8 @@ impl<const NX: usize, const NU: usize> QuadraticTrackingCost<NX, NU> {
         Ok(Self {
             x_ref,
             u_ref,
-            q,
-            r,
+            q: StageWeights::new(q),
+            r: StageWeights::new(r),
             q_final,
         })
     }
@@ -190,8 +226,8 @@ impl<const NX: usize, const NU: usize> QuadraticTrackingCost<NX, NU> {
     pub fn heap_bytes(&self) -> usize {
         std::mem::size_of_val(&self.x_ref[..])
             + std::mem::size_of_val(&self.u_ref[..])
-            + std::mem::size_of_val(&self.q[..])
-            + std::mem::size_of_val(&self.r[..])
+            + self.q.heap_bytes()
+            + self.r.heap_bytes()
     }
 }
 
@@ -201,8 +237,8 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX
         let eu = u - self.u_ref[n];
         // `mul_to` reads the weights in place: `self.q[n] * ex` would copy the NX x NX matrix first.
         let (mut qx, mut ru) = (SVector::<f64, NX>::zeros(), SVector::<f64, NU>::zeros());
-        self.q[n].mul_to(&ex, &mut qx);
-        self.r[n].mul_to(&eu, &mut ru);
+        self.q.stage(n).mul_to(&ex, &mut qx);
+        self.r.stage(n).mul_to(&eu, &mut ru);
         0.5 * (qx.dot(&ex) + ru.dot(&eu))
     }
 
@@ -215,11 +251,11 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX
     ) {
         let ex = x - self.x_ref[n];
         let eu = u - self.u_ref[n];
-        self.q[n].mul_to(&ex, &mut out.q_x);
-        self.r[n].mul_to(&eu, &mut out.q_u);
+        self.q.stage(n).mul_to(&ex, &mut out.q_x);
+        self.r.stage(n).mul_to(&eu, &mut out.q_u);
         out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
-        out.hess_xx.copy_from(&self.q[n]);
-        out.hess_uu.copy_from(&self.r[n]);
+        out.hess_xx.copy_from(self.q.stage(n));
+        out.hess_uu.copy_from(self.r.stage(n));
         out.hess_ux.fill(0.0);
     }
 
@@ -284,6 +320,34 @@ mod tests {
         c.terminal_quadratic(&x, &mut t);
         let tmodel = t.q + t.q_x.dot(&dx) + 0.5 * (t.hess_xx * dx).dot(&dx);
         assert!((tmodel - c.terminal(&(x + dx))).abs() < 1e-13);
+    }
+
+    #[test]
+    fn equal_weights_are_held_once_and_per_stage_weights_per_stage() {
+        let x_ref = vec![SVector::<f64, 2>::zeros(); 4];
+        let u_ref = vec![SVector::<f64, 1>::zeros(); 3];
+        let q = |k: f64| SMatrix::<f64, 2, 2>::new(1.0 + k, 0.0, 0.0, 2.0);
+        let r = vec![SMatrix::<f64, 1, 1>::new(1.0); 3];
+        let shared = QuadraticTrackingCost::new(
+            x_ref.clone(),
+            u_ref.clone(),
+            vec![q(0.0); 3],
+            r.clone(),
+            q(0.0),
+        )
+        .unwrap();
+        let varying =
+            QuadraticTrackingCost::new(x_ref, u_ref, vec![q(0.0), q(1.0), q(2.0)], r, q(0.0))
+                .unwrap();
+        let refs = 4 * 16 + 3 * 8;
+        assert_eq!(shared.heap_bytes(), refs);
+        // R is equal at every stage in both.
+        assert_eq!(varying.heap_bytes(), refs + 3 * 32);
+        let (x, u) = (SVector::from([1.0, 0.0]), SVector::from([0.0]));
+        for n in 0..3 {
+            assert_eq!(shared.stage(n, &x, &u), 0.5);
+            assert_eq!(varying.stage(n, &x, &u), 0.5 * (1.0 + n as f64));
+        }
     }
 
     #[test]
