@@ -147,7 +147,7 @@ fn solve_items(
     let ncols = lit(plan.columns.len());
     let plain = format_ident!("{}_solve_plain", name);
     let doc = format!(
-        " Finishes `{name}`: solves the mass-matrix system `U^T D U j = r` in place at rows {row}..{}          of the listed columns of `a` (then `b` as `{nx} + k`), with the factor `fac` the          straight-line code computed.",
+        " Finishes `{name}`: maps each column's `r` to `U^-1 E U^-T r` in place at rows {row}..{}          of the listed columns of `a` (then `b` as `{nx} + k`), with the factor `fac` the          straight-line code computed.",
         row + n
     );
     let mut items = quote! {
@@ -728,7 +728,7 @@ pub(crate) fn function(
         match *o {
             Operand::Const(c) if c == 0.0 => {}
             Operand::Const(c) => {
-                let v = float(c);
+                let v = float_arg(c);
                 entry_stmts.push(quote!(#lv = #v;));
                 entry_uses.out[block_slot(*blk)] = true;
             }

@@ -39,10 +39,10 @@ pub trait GenericModel {
     }
 
     /// [`GenericModel::eval_jacobians`] without its last step: for every column of `a_c` and `b_c`,
-    /// rows `row..row + n` of [`GenericModel::deferred_solve`] are left holding a right-hand side `r`
-    /// of the symmetric positive-definite system `U^T D U j = r` whose solution `j` is the
-    /// Jacobian there, and `factor` (length [`DeferredSolve::factor_len`]) receives `U` and `D^-1`
-    /// (layout in [`DeferredSolve`]); `xdot` and the other rows are final. The code generator then
+    /// rows `row..row + n` of [`GenericModel::deferred_solve`] are left holding a vector `r` whose
+    /// image `j = U^-1 E U^-T r` is the Jacobian there (for a factored mass matrix `M = U^T D U`
+    /// and `E = ±D^-1`: `±M^-1 r`), and `factor` (length [`DeferredSolve::factor_len`]) receives
+    /// `U` and `E` (layout in [`DeferredSolve`]); `xdot` and the other rows are final. The code generator then
     /// emits the many solves as one small kernel run over all columns, vectorised across columns,
     /// instead of straight-line code per column (HyQ: 48 solves were a quarter of `f_jac`'s
     /// statements, and straight-line code runs at the rate its instructions are fetched). Returns
@@ -71,11 +71,12 @@ pub trait GenericModel {
     }
 }
 
-/// The symmetric positive-definite solve of [`GenericModel::eval_jacobian_rhs`]: `n` unknowns at rows
-/// `row..row + n` of every Jacobian column. The factor is stored as `U`'s strict lower triangle row by
-/// row (`(i, j)` with `j < i` at `i (i - 1) / 2 + j`, unit diagonal implied), then the diagonal `D^-1`
-/// (`n` entries): a column `r` is solved by `U^T y = r` from the last unknown up, `z = D^-1 y`
-/// entrywise, `U j = z` from the first unknown down. Entries of `U` that the trace leaves as constant
+/// The solve of [`GenericModel::eval_jacobian_rhs`]: `n` unknowns at rows `row..row + n` of every
+/// Jacobian column. The factor is stored as `U`'s strict lower triangle row by row (`(i, j)` with
+/// `j < i` at `i (i - 1) / 2 + j`, unit diagonal implied), then a diagonal `E` (`n` entries): a
+/// column `r` becomes `j = U^-1 E U^-T r` by `U^T y = r` from the last unknown up, `z = E y`
+/// entrywise, `U j = z` from the first unknown down. (`E` may carry a sign, so that a route computing
+/// `-M^-1 r` needs no negation per entry.) Entries of `U` that the trace leaves as constant
 /// zeros (a kinematic tree's cross-branch entries) are skipped by the emitted kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct DeferredSolve {

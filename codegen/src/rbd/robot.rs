@@ -86,6 +86,10 @@ pub struct JacobianWorkspace<T> {
     m: Vec<T>,
     /// `diag(L)^-2` of the factor in `m` (see [`unit_diagonal`]).
     d2inv: Vec<T>,
+    /// `-diag(L)^-2`: the Jacobian columns are `-M^{-1} dID/dx_j` and `M^{-1} e_k = -M^{-1} (-e_k)`,
+    /// so solving with the negated diagonal takes the sign off every entry of the right-hand sides
+    /// (HyQ: 380 negations fewer in the emitted code).
+    neg_d2inv: Vec<T>,
     id: Vec<T>,
     acc: Vec<T>,
     xd: Vec<Dual<T>>,
@@ -374,6 +378,7 @@ impl Robot {
             wsd: self.workspace(),
             m: vec![zero(); nv * nv],
             d2inv: vec![zero(); nv],
+            neg_d2inv: vec![zero(); nv],
             id: vec![zero(); nv],
             acc: vec![zero(); nv],
             xd: vec![zd(); nx],
@@ -405,15 +410,15 @@ impl Robot {
         let (nx, nv) = (self.nx(), self.model.nv());
         let npos = nx - nv;
         for col in a_c.chunks_exact_mut(nx).chain(b_c.chunks_exact_mut(nx)) {
-            unit_solve(nv, &jw.m, &jw.d2inv, &mut col[npos..]);
+            unit_solve(nv, &jw.m, &jw.neg_d2inv, &mut col[npos..]);
         }
         Ok(())
     }
 
     /// [`Robot::eval_jacobians_with`] up to the solves with the mass matrix: `f` is final, and so
-    /// are the position rows of `A_c` and `B_c`; their velocity rows hold the right-hand sides
-    /// `-dID/dx_j` and `B e_k` (see [`GenericModel::eval_jacobian_rhs`]), and the workspace the
-    /// unit-diagonal factor of `M` ([`unit_diagonal`]).
+    /// are the position rows of `A_c` and `B_c`; their velocity rows hold `dID/dx_j` and `-B e_k`,
+    /// which solving with the unit-diagonal factor of `M` in the workspace ([`unit_diagonal`]) and
+    /// the negated diagonal `-D^-2` maps to the Jacobian (see [`GenericModel::eval_jacobian_rhs`]).
     pub fn eval_jacobian_rhs_with<T: Scalar>(
         &self,
         jw: &mut JacobianWorkspace<T>,
@@ -434,6 +439,7 @@ impl Robot {
             wsd,
             m,
             d2inv,
+            neg_d2inv,
             id,
             acc,
             xd,
@@ -447,6 +453,9 @@ impl Robot {
         self.inverse_dynamics_with(ws, x, acc, id)?;
         super::linalg::ltl_in_place(nv, m)?;
         unit_diagonal(nv, m, d2inv);
+        for (n, d) in neg_d2inv.iter_mut().zip(d2inv.iter()) {
+            *n = -*d;
+        }
         for i in 0..nv {
             acc[i] = -id[i];
         }
@@ -471,10 +480,10 @@ impl Robot {
             for i in 0..npos {
                 a_c[j * nx + i] = od[i].eps;
             }
-            // Velocity rows: -dID/dx_j at a fixed (times M^{-1} by the caller).
+            // Velocity rows: dID/dx_j at a fixed (times -M^{-1} by the caller).
             self.inverse_dynamics_with(wsd, xd, ad, &mut od[..nv])?;
             for i in 0..nv {
-                a_c[j * nx + npos + i] = -od[i].eps;
+                a_c[j * nx + npos + i] = od[i].eps;
             }
         }
         for k in 0..nu {
@@ -482,7 +491,7 @@ impl Robot {
             for v in col.iter_mut() {
                 *v = zero();
             }
-            col[npos + self.control_index_in_state(k)] = c(1.0);
+            col[npos + self.control_index_in_state(k)] = c(-1.0);
         }
         Ok(())
     }
@@ -638,7 +647,7 @@ impl GenericModel for Robot {
                     for j in 0..i {
                         factor[crate::DeferredSolve::u_index(i, j)] = jw.m[i * nv + j];
                     }
-                    factor[packed - nv + i] = jw.d2inv[i];
+                    factor[packed - nv + i] = jw.neg_d2inv[i];
                 }
             }
             Err(e) => {
