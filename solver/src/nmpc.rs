@@ -42,9 +42,10 @@
 use crate::cost::Cost;
 use crate::dynamics::DiscreteDynamics;
 use crate::error::SolverError;
-use crate::lq::{backward_stages, backward_terminal, forward_sweep, LqProblem, LqSolution};
+use crate::lq::{forward_sweep, LqProblem, LqSolution};
 use crate::solver::{
-    all_finite, approximate, build_pool, ms, rollout, InitialGuess, PhaseTimes, Policy, Problem,
+    all_finite, build_pool, linearise_and_sweep, ms, rollout, InitialGuess, PhaseTimes, Policy,
+    Problem,
 };
 use crate::variant::{Partition, Variant};
 use nalgebra::{SMatrix, SVector};
@@ -607,28 +608,19 @@ where
         let m = self.partition.intervals();
         let l = self.partition.start(1);
         self.rollout_intervals(1..m, k, times)?;
-        let pool = self.pool.as_ref();
         if m > 1 {
-            approximate(
-                pool,
+            let t = Instant::now();
+            linearise_and_sweep(
+                self.pool.as_ref(),
                 &self.problem,
                 &self.x,
                 &self.u,
                 &mut self.lq,
+                &mut self.sol,
                 l..n,
-                true,
                 k,
-                times,
             )?;
-            let t = Instant::now();
-            backward_terminal(&self.lq, &mut self.sol);
-            backward_stages(&self.lq, &mut self.sol, l..n).map_err(|e| {
-                SolverError::NonFiniteCost {
-                    iteration: k,
-                    stage: e.stage,
-                }
-            })?;
-            times.backward_ms += ms(t);
+            times.overlapped_ms += ms(t);
         }
         Ok(())
     }
@@ -642,31 +634,22 @@ where
     ) -> Result<(), NmpcError> {
         let k = self.iterations + 1;
         let n = self.problem.stages;
-        let m = self.partition.intervals();
         let l = self.partition.start(1);
         self.x[0] = *x_meas;
         self.rollout_intervals(0..1, k, times)?;
-        let pool = self.pool.as_ref();
-        approximate(
-            pool,
+        // With one interval (l = N) this is the whole horizon and the terminal model.
+        let t = Instant::now();
+        linearise_and_sweep(
+            self.pool.as_ref(),
             &self.problem,
             &self.x,
             &self.u,
             &mut self.lq,
+            &mut self.sol,
             0..l,
-            m == 1,
             k,
-            times,
         )?;
-        let t = Instant::now();
-        if m == 1 {
-            backward_terminal(&self.lq, &mut self.sol);
-        }
-        backward_stages(&self.lq, &mut self.sol, 0..l).map_err(|e| SolverError::NonFiniteCost {
-            iteration: k,
-            stage: e.stage,
-        })?;
-        times.backward_ms += ms(t);
+        times.overlapped_ms += ms(t);
         let t = Instant::now();
         forward_sweep(&self.lq, &mut self.sol);
         // The full step; the rolled-out point becomes the closed-loop reference of the next rollouts.

@@ -659,7 +659,16 @@ where
         match settings.overlap_backward {
             true => {
                 let t = Instant::now();
-                linearise_and_sweep(pool, problem, &ws.x, &ws.u, &mut ws.lq, &mut ws.sol, k)?;
+                linearise_and_sweep(
+                    pool,
+                    problem,
+                    &ws.x,
+                    &ws.u,
+                    &mut ws.lq,
+                    &mut ws.sol,
+                    0..n,
+                    k,
+                )?;
                 times.overlapped_ms = ms(t);
             }
             false => {
@@ -1149,17 +1158,23 @@ struct Pipeline<'a, I, const NX: usize, const NU: usize> {
 /// otherwise. One parallel region per iteration (one wake-up of the pool) instead of three. Without
 /// a pool the blocks are linearised and swept in turn, last first.
 ///
+/// Only the stages `stages` are linearised and swept: with `stages.end` = N the terminal model
+/// too, otherwise the sweep starts from the S, s of stage `stages.end` already in `sol` (the NMPC
+/// loop sweeps its horizon in two parts, the first interval in the feedback phase).
+///
 /// Every stage does the same arithmetic as [`approximate`] followed by [`backward_sweep`] (the stage
 /// step is [`crate::lq::sweep_stage`], as in [`crate::lq::backward_stages`]), so the results are bit for bit
 /// theirs; errors are reported with the same precedence and stage, a sweep error only once every
 /// stage has been linearised without one.
-fn linearise_and_sweep<D, C, const NX: usize, const NU: usize>(
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn linearise_and_sweep<D, C, const NX: usize, const NU: usize>(
     pool: Option<&rayon::ThreadPool>,
     problem: &Problem<D, C, NX, NU>,
     x: &[SVector<f64, NX>],
     u: &[SVector<f64, NU>],
     lq: &mut LqProblem<NX, NU>,
     sol: &mut LqSolution<NX, NU>,
+    stages: std::ops::Range<usize>,
     iteration: usize,
 ) -> Result<(), SolverError>
 where
@@ -1167,12 +1182,19 @@ where
     C: Cost<NX, NU>,
 {
     let n = problem.stages;
+    let (s0, s1) = (stages.start.min(n), stages.end.min(n));
     let (dynamics, cost) = (&problem.dynamics, &problem.cost);
-    cost.terminal_quadratic(&x[n], &mut lq.terminal);
-    let t = &lq.terminal;
-    let terminal_error = (!(t.q.is_finite() && all_finite(&t.q_x) && all_finite(&t.hess_xx)))
-        .then_some(LinearisationError::Terminal(n));
-    backward_terminal(lq, sol);
+    let mut terminal_error = None;
+    if s1 == n {
+        cost.terminal_quadratic(&x[n], &mut lq.terminal);
+        let t = &lq.terminal;
+        terminal_error = (!(t.q.is_finite() && all_finite(&t.q_x) && all_finite(&t.hess_xx)))
+            .then_some(LinearisationError::Terminal(n));
+        backward_terminal(lq, sol);
+    }
+    if s0 >= s1 {
+        return terminal_error.map_or(Ok(()), |e| Err(e.into_solver_error(iteration)));
+    }
 
     // Linearises a block (sequentially: blocks are the unit of parallelism); its first error.
     let linearise = |blk: &mut Block<'_, NX, NU>| {
@@ -1218,20 +1240,20 @@ where
 
     let LqProblem { a, b, d, stage, .. } = lq;
     let d = &d[..];
-    // Blocks by index from the end: block k holds stages [n - (k + 1) B, n - k B) (the first one
+    // Blocks by index from the end: block k holds stages [s1 - (k + 1) B, s1 - k B) (the first one
     // shorter), so the queue hands them out in sweep order.
-    let blocks = n.div_ceil(PIPELINE_BLOCK);
-    let tail = n - (blocks - 1) * PIPELINE_BLOCK;
-    let (a0, a1) = a.split_at_mut(tail);
-    let (b0, b1) = b.split_at_mut(tail);
-    let (m0, m1) = stage.split_at_mut(tail);
-    let queue = std::iter::once((0, a0, b0, m0))
+    let blocks = (s1 - s0).div_ceil(PIPELINE_BLOCK);
+    let tail = s1 - s0 - (blocks - 1) * PIPELINE_BLOCK;
+    let (a0, a1) = a[s0..s1].split_at_mut(tail);
+    let (b0, b1) = b[s0..s1].split_at_mut(tail);
+    let (m0, m1) = stage[s0..s1].split_at_mut(tail);
+    let queue = std::iter::once((s0, a0, b0, m0))
         .chain(
             a1.chunks_mut(PIPELINE_BLOCK)
                 .zip(b1.chunks_mut(PIPELINE_BLOCK))
                 .zip(m1.chunks_mut(PIPELINE_BLOCK))
                 .enumerate()
-                .map(move |(k, ((a, b), m))| (tail + k * PIPELINE_BLOCK, a, b, m)),
+                .map(move |(k, ((a, b), m))| (s0 + tail + k * PIPELINE_BLOCK, a, b, m)),
         )
         .rev()
         .enumerate()

@@ -803,8 +803,8 @@ fn write_outputs(
     let mut csv = String::from(
         "algorithm,accumulated_cost,relative_cost,simulated_s,cycles,mpc_hz,effective_hz,\
          cycle_ms_median,cycle_ms_p99,feedback_ms_median,late_cycles,threads,fell,stopped,\
-         prep_rollout_ms,prep_sens_ms,prep_quad_ms,prep_backward_ms,\
-         fb_rollout_ms,fb_sens_ms,fb_quad_ms,fb_backward_ms,fb_forward_ms\n",
+         prep_rollout_ms,prep_linearise_backward_ms,\
+         fb_rollout_ms,fb_linearise_backward_ms,fb_forward_ms\n",
     );
     for (r, s) in runs.iter().zip(&summary.runs) {
         let mut fb = r.result.feedback_ms.clone();

@@ -131,10 +131,9 @@ pub struct SimResult {
     pub cycle_ms: Vec<f64>,
     /// Feedback-phase latency of each cycle, ms.
     pub feedback_ms: Vec<f64>,
-    /// Mean over the cycles of each phase's parts, ms: preparation (rollout, sensitivities,
-    /// quadratisation, backward) then feedback (rollout, sensitivities, quadratisation, backward,
-    /// forward).
-    pub mean_split_ms: [f64; 9],
+    /// Mean over the cycles of each phase's parts, ms: preparation (rollout; sensitivities, cost
+    /// models and backward sweep, overlapped) then feedback (the same two, and the forward sweep).
+    pub mean_split_ms: [f64; 5],
     /// Cycles whose computation overran the next measurement time.
     pub late_cycles: usize,
     pub fell: bool,
@@ -251,13 +250,9 @@ where
         let (p, f) = (&nmpc.times().preparation, &nmpc.times().feedback);
         let parts = [
             p.rollout_ms,
-            p.sensitivities_ms,
-            p.quadratisation_ms,
-            p.backward_ms,
+            p.overlapped_ms,
             f.rollout_ms,
-            f.sensitivities_ms,
-            f.quadratisation_ms,
-            f.backward_ms,
+            f.overlapped_ms,
             f.forward_ms,
         ];
         for (m, v) in res.mean_split_ms.iter_mut().zip(parts) {
