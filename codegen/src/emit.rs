@@ -17,6 +17,10 @@
 //! shortens them: divisions become products with a shared reciprocal ([`Graph::with_reciprocals`]),
 //! negations fold into their readers and products into multiply-adds ([`Form`]), and a function with
 //! multiply-adds gets a portable and an `avx2,fma` instance chosen at run time (see [`function`]).
+//! A model that defers its final linear solves ([`crate::DeferredSolve`], the robots' mass-matrix
+//! solves of every Jacobian column) gets them as one small loop over the columns instead, four (AVX2)
+//! or two (SSE2) columns per vector register ([`SolvePlan`]): HyQ's 46 solves were 6.8k of 25.8k
+//! statements and run in about 1 us as a kernel against about 2.2 us inline.
 
 use crate::derive::Layout;
 use crate::trace::{Binary, Graph, Node, NodeId, Operand, Unary};
