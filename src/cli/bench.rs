@@ -359,7 +359,7 @@ fn modes() -> Result<[Mode; 3], Box<dyn std::error::Error>> {
     let rk4 = cheapest(Scheme::Rk4)?;
     let fig7 = Fig7Config::default();
     let backward = Mode {
-        scheme: Scheme::Rk4,
+        scheme: fig7.scheme,
         substeps: fig7.substeps,
         sensitivity: fig7.sensitivity,
         line_search: LineSearch::FullStep,

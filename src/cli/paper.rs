@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use gnms::paper::{self, fig2, fig4, fig5, fig6};
-use gnms::solver::{Sensitivity, Variant};
+use gnms::solver::{Scheme, Sensitivity, Variant};
 
 use super::CliResult;
 
@@ -43,6 +43,22 @@ impl SensitivityArg {
     }
 }
 
+/// The explicit scheme of each sub-step.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum SchemeArg {
+    Rk4,
+    Euler,
+}
+
+impl SchemeArg {
+    fn scheme(self) -> Scheme {
+        match self {
+            SchemeArg::Rk4 => Scheme::Rk4,
+            SchemeArg::Euler => Scheme::Euler,
+        }
+    }
+}
+
 /// Run an experiment of the paper.
 #[derive(Args)]
 pub struct PaperArgs {
@@ -65,6 +81,9 @@ pub struct PaperArgs {
     /// Sensitivities of the discrete dynamics (default: fig4 exact, fig7 its own).
     #[arg(long, value_enum)]
     pub sensitivity: Option<SensitivityArg>,
+    /// fig7: the explicit scheme of the controller model's sub-steps (default: fig7 its own).
+    #[arg(long, value_enum)]
+    pub scheme: Option<SchemeArg>,
     /// fig4: the merit line search instead of full Gauss-Newton steps (the lifted methods stall with
     /// it on the trot, see the README).
     #[arg(long)]
@@ -203,6 +222,7 @@ fn run_fig7(args: &PaperArgs, out: PathBuf) -> CliResult {
         step: args.step,
         mass_scale: args.trunk_mass_scale,
         substeps: args.substeps.unwrap_or(defaults.substeps),
+        scheme: args.scheme.map_or(defaults.scheme, SchemeArg::scheme),
         sensitivity: args
             .sensitivity
             .map_or(defaults.sensitivity, SensitivityArg::sensitivity),

@@ -72,6 +72,8 @@ pub struct Fig7Config {
     /// RK4 sub-steps per MPC stage in the controller's model: 3 (1.33 ms), the fewest with which the
     /// closed-loop trot stays up (2 diverge through the contacts; README).
     pub substeps: usize,
+    /// The explicit scheme of those sub-steps.
+    pub scheme: Scheme,
     /// The controller's sensitivities: by default A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per
     /// stage, the toolbox's default); exact ones (the sensitivity ODE through every sub-step, 4 K
     /// Jacobians per stage) make the cycle about 6x slower, and A = I + dt A_c diverges (README).
@@ -127,6 +129,7 @@ impl Default for Fig7Config {
             dt: 0.004,
             stages: 125,
             substeps: 3,
+            scheme: Scheme::Rk4,
             sensitivity: Sensitivity::BackwardEulerApprox,
             plant_substeps: 4,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -515,7 +518,7 @@ fn fig4_weights() -> (State, State) {
     (q, qf)
 }
 
-/// The controller's model: the generated HyQ dynamics over `dt` with `substeps` RK4 steps.
+/// The controller's model: the generated HyQ dynamics over `dt` with `substeps` steps of `scheme`.
 pub type MpcDynamics = Integrated<gnms_generated::hyq::HyqModel>;
 
 /// One algorithm's closed-loop run, with everything needed for the summary and the plots.
@@ -571,7 +574,7 @@ fn mpc_dynamics(config: &Fig7Config) -> Result<MpcDynamics, Fig7Error> {
     Ok(Integrated::new(
         gnms_generated::hyq::HyqModel,
         IntegratorSettings {
-            scheme: Scheme::Rk4,
+            scheme: config.scheme,
             substeps: config.substeps,
             dt: config.dt,
             sensitivity: config.sensitivity,
@@ -1028,7 +1031,7 @@ fn plot_trajectories(path: &Path, runs: &[AlgorithmRun]) -> Result<(), Fig7Error
 
 fn print_table(config: &Fig7Config, runs: &[AlgorithmRun], s: &Fig7Summary) {
     println!(
-        "fig7: HyQ {} NMPC, dt = {} ms, N = {}, {} s simulated, {} threads, trunk mass x{}",
+        "fig7: HyQ {} NMPC, dt = {} ms, N = {}, model {:?} x{} with {:?} sensitivities, {} s simulated, {} threads, trunk mass x{}",
         match config.task {
             Fig7Task::Tracking => "trot tracking",
             Fig7Task::JointReference => "trot joint-reference",
@@ -1036,6 +1039,9 @@ fn print_table(config: &Fig7Config, runs: &[AlgorithmRun], s: &Fig7Summary) {
         },
         config.dt * 1e3,
         config.stages,
+        config.scheme,
+        config.substeps,
+        config.sensitivity,
         config.duration,
         config.threads,
         config.mass_scale
