@@ -4,9 +4,11 @@
 //! - `iteration_ms`: one iteration of iLQR-GNMS(M) (M = [`INTERVALS`]) at N = 125 on 2 threads, with
 //!   for each discretisation [`Mode`]: RK4 and explicit Euler with exact sensitivities, each with the
 //!   fewest sub-steps (1, 2, 4, ...) for which the trot problem's PD-rollout guess stays finite, and
-//!   backtracking line search; and the NMPC experiment's controller model, backward-Euler
+//!   backtracking line search; the NMPC experiment's controller model, backward-Euler
 //!   sensitivities A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per stage) with 3 RK4 sub-steps
-//!   for the state, full steps (the cheapest setting that keeps the closed-loop trot up). Each sample
+//!   for the state, full steps (the cheapest setting that keeps the closed-loop trot up under all
+//!   four algorithms); and the same sensitivities with 4 Euler sub-steps, the cheapest with which
+//!   iLQR-GNMS(25) alone keeps it up. Each sample
 //!   re-initialises the solver from the guess and times the first iteration (median and 90th
 //!   percentile); `phases_ms` splits the median sample into the solver's phases;
 //! - `per_stage_us`: the cheapest mode's iteration time divided by N, for N from 100 to 10000
@@ -46,7 +48,7 @@ pub struct BenchArgs {
     /// Write the results as JSON to PATH (`-`: standard output, the table then goes to stderr).
     #[arg(long)]
     pub json: Option<String>,
-    /// Only run the iteration of this mode (`euler`, `rk4` or `backward-euler`) for
+    /// Only run the iteration of this mode (`euler`, `rk4`, `backward-euler` or `backward-euler-euler`) for
     /// `--seconds`, then print its median phases: a steady load for `perf record` or callgrind.
     #[arg(long, value_name = "MODE")]
     pub repeat: Option<String>,
@@ -339,10 +341,12 @@ fn load_average() -> Option<f64> {
 }
 
 /// The cheapest stable discretisation of each scheme with exact sensitivities over the timed
-/// horizon, and the NMPC experiment's controller model (`Fig7Config::default()`: backward-Euler
+/// horizon, the NMPC experiment's controller model (`Fig7Config::default()`: backward-Euler
 /// sensitivities with 3 RK4 sub-steps, the cheapest setting with which the closed-loop trot stays
-/// up): `[euler exact, rk4 exact, backward-euler rk4]`.
-fn modes() -> Result<[Mode; 3], Box<dyn std::error::Error>> {
+/// up under all four algorithms) and the cheapest with which it stays up under iLQR-GNMS(25) alone
+/// ([`CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS`] Euler sub-steps, iLQR diverging with it):
+/// `[euler exact, rk4 exact, backward-euler rk4, backward-euler euler]`.
+fn modes() -> Result<[Mode; 4], Box<dyn std::error::Error>> {
     let cheapest = |scheme| {
         SUBSTEPS
             .iter()
@@ -365,16 +369,34 @@ fn modes() -> Result<[Mode; 3], Box<dyn std::error::Error>> {
         line_search: LineSearch::FullStep,
     };
     problem(125, backward)?;
-    Ok([euler, rk4, backward])
+    let cheapest_ms = Mode {
+        scheme: Scheme::Euler,
+        substeps: CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS,
+        ..backward
+    };
+    problem(125, cheapest_ms)?;
+    Ok([euler, rk4, backward, cheapest_ms])
 }
 
+/// Euler sub-steps per 4 ms stage of the cheapest controller model (backward-Euler sensitivities)
+/// with which `gnms paper fig7 --algorithm ilqr-gnms:25 --scheme euler --substeps K` trots for the
+/// 18 s (README, "Performance"): 3 fall within 0.5 s; iLQR falls at 4 and 6, and the four
+/// algorithms together need RK4 x3.
+const CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS: usize = 4;
+
 fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool) -> CliResult {
-    let [euler, rk4, backward] = modes()?;
+    let [euler, rk4, backward, cheapest_ms] = modes()?;
     let mode = match mode {
         "euler" => euler,
         "rk4" => rk4,
         "backward-euler" => backward,
-        other => return Err(format!("unknown mode {other}: euler, rk4 or backward-euler").into()),
+        "backward-euler-euler" => cheapest_ms,
+        other => {
+            return Err(format!(
+                "unknown mode {other}: euler, rk4, backward-euler or backward-euler-euler"
+            )
+            .into())
+        }
     };
     let mut b = solver(stages, mode, threads, overlap)?;
     first_iteration(&mut b)?;
