@@ -118,6 +118,14 @@ pub fn trace_f_jac_deferred<M: GenericModel>(
     let Some(solve) = model.deferred_solve() else {
         return Ok(None);
     };
+    // The emitted kernel addresses these rows through raw pointers.
+    if solve.row + solve.n > nx {
+        return Err(TraceError::DeferredSolveRows {
+            row: solve.row,
+            end: solve.row + solve.n,
+            nx,
+        });
+    }
     let mut provided = true;
     let graph = trace::trace(point, true, |inputs| {
         let zero = Tracer::constant(0.0);
@@ -237,4 +245,46 @@ fn chunks<const W: usize, M: GenericModel>(model: &M, inputs: &[Tracer]) -> Vec<
         start += W;
     }
     assemble(nx, f, jac)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Scalar;
+
+    /// x' = -x with a deferred solve that claims rows past the last state.
+    struct OverreachingSolve;
+
+    impl GenericModel for OverreachingSolve {
+        fn name(&self) -> &str {
+            "overreaching"
+        }
+        fn nx(&self) -> usize {
+            2
+        }
+        fn nu(&self) -> usize {
+            1
+        }
+        fn eval<T: Scalar>(&self, x: &[T], _u: &[T], xdot: &mut [T]) {
+            for (d, v) in xdot.iter_mut().zip(x) {
+                *d = -*v;
+            }
+        }
+        fn deferred_solve(&self) -> Option<DeferredSolve> {
+            Some(DeferredSolve { n: 2, row: 1 })
+        }
+    }
+
+    #[test]
+    fn a_deferred_solve_beyond_the_states_is_an_error() {
+        let err = trace_f_jac_deferred(&OverreachingSolve, &[0.1, 0.2, 0.3]).unwrap_err();
+        assert_eq!(
+            err,
+            TraceError::DeferredSolveRows {
+                row: 1,
+                end: 3,
+                nx: 2
+            }
+        );
+    }
 }

@@ -171,7 +171,12 @@ fn solve_items(
         // multiplies and subtractions (rounded as the scalar code rounds them).
         let sse2 = lanes_kernel(plan, Lanes::Sse2, nx, &nonzero);
         let name_sse2 = format_ident!("{}_solve_sse2", name);
-        let doc = format!(" `{name}_solve_plain` on two columns at once (SSE2 lanes), for x86-64.");
+        let doc = format!(
+            " `{name}_solve_plain` on two columns at once (SSE2 lanes), for x86-64. Its raw \
+             pointers stay in bounds: every column index is below {} and every row below {nx} \
+             (the tracer checks the model's deferred solve against its states).",
+            nx + nu
+        );
         items.extend(quote! {
             #[doc = #doc]
             #[cfg(target_arch = "x86_64")]
@@ -184,7 +189,8 @@ fn solve_items(
             let avx = lanes_kernel(plan, Lanes::Avx2Fma, nx, &nonzero);
             let vector = format_ident!("{}_solve_fma", name);
             let vdoc = format!(
-                " `{name}_solve_plain` on four columns at once (AVX2 lanes, fused multiply-adds)."
+                " `{name}_solve_plain` on four columns at once (AVX2 lanes, fused multiply-adds), \
+                 its raw pointers in bounds as in `{name}_solve_sse2`."
             );
             let fma = fma_attrs();
             items.extend(quote! {

@@ -6662,7 +6662,7 @@ fn f_jac_solve_plain(fac: &[f64; 21], a: &mut [[f64; 12]; 12], b: &mut [[f64; 12
         c[11] -= fac[14] * c[10];
     }
 }
-/// `f_jac_solve_plain` on two columns at once (SSE2 lanes), for x86-64.
+/// `f_jac_solve_plain` on two columns at once (SSE2 lanes), for x86-64. Its raw pointers stay in bounds: every column index is below 18 and every row below 12 (the tracer checks the model's deferred solve against its states).
 #[cfg(target_arch = "x86_64")]
 #[inline(never)]
 fn f_jac_solve_sse2(fac: &[f64; 21], a: &mut [[f64; 12]; 12], b: &mut [[f64; 12]; 6]) {
@@ -6748,7 +6748,7 @@ fn f_jac_solve_sse2(fac: &[f64; 21], a: &mut [[f64; 12]; 12], b: &mut [[f64; 12]
         }
     }
 }
-/// `f_jac_solve_plain` on four columns at once (AVX2 lanes, fused multiply-adds).
+/// `f_jac_solve_plain` on four columns at once (AVX2 lanes, fused multiply-adds), its raw pointers in bounds as in `f_jac_solve_sse2`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]

@@ -329,7 +329,7 @@ fn f_jac_solve_plain(fac: &[f64; 3], a: &mut [[f64; 4]; 4], b: &mut [[f64; 4]; 2
         c[3] -= fac[0] * c[2];
     }
 }
-/// `f_jac_solve_plain` on two columns at once (SSE2 lanes), for x86-64.
+/// `f_jac_solve_plain` on two columns at once (SSE2 lanes), for x86-64. Its raw pointers stay in bounds: every column index is below 6 and every row below 4 (the tracer checks the model's deferred solve against its states).
 #[cfg(target_arch = "x86_64")]
 #[inline(never)]
 fn f_jac_solve_sse2(fac: &[f64; 3], a: &mut [[f64; 4]; 4], b: &mut [[f64; 4]; 2]) {
@@ -357,7 +357,7 @@ fn f_jac_solve_sse2(fac: &[f64; 3], a: &mut [[f64; 4]; 4], b: &mut [[f64; 4]; 2]
         }
     }
 }
-/// `f_jac_solve_plain` on four columns at once (AVX2 lanes, fused multiply-adds).
+/// `f_jac_solve_plain` on four columns at once (AVX2 lanes, fused multiply-adds), its raw pointers in bounds as in `f_jac_solve_sse2`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]

@@ -24986,7 +24986,7 @@ fn f_jac_solve_plain(
         c[35] -= fac[152] * c[34];
     }
 }
-/// `f_jac_solve_plain` on two columns at once (SSE2 lanes), for x86-64.
+/// `f_jac_solve_plain` on two columns at once (SSE2 lanes), for x86-64. Its raw pointers stay in bounds: every column index is below 48 and every row below 36 (the tracer checks the model's deferred solve against its states).
 #[cfg(target_arch = "x86_64")]
 #[inline(never)]
 fn f_jac_solve_sse2(fac: &[f64; 171], a: &mut [[f64; 36]; 36], b: &mut [[f64; 36]; 12]) {
@@ -25314,7 +25314,7 @@ fn f_jac_solve_sse2(fac: &[f64; 171], a: &mut [[f64; 36]; 36], b: &mut [[f64; 36
         }
     }
 }
-/// `f_jac_solve_plain` on four columns at once (AVX2 lanes, fused multiply-adds).
+/// `f_jac_solve_plain` on four columns at once (AVX2 lanes, fused multiply-adds), its raw pointers in bounds as in `f_jac_solve_sse2`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]

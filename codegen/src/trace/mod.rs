@@ -43,6 +43,8 @@ pub enum TraceError {
     ForeignTracer,
     #[error("expected {expected} trace-point inputs, got {got}")]
     InputCount { expected: usize, got: usize },
+    #[error("the model's deferred solve covers rows {row}..{end} of its Jacobian columns, which have {nx}")]
+    DeferredSolveRows { row: usize, end: usize, nx: usize },
 }
 
 thread_local! {
