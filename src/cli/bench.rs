@@ -5,7 +5,7 @@
 //!   for each discretisation [`Mode`]: RK4 and explicit Euler with exact sensitivities, each with the
 //!   fewest sub-steps (1, 2, 4, ...) for which the trot problem's PD-rollout guess stays finite, and
 //!   backtracking line search; the NMPC experiment's controller model, backward-Euler
-//!   sensitivities A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per stage) with 3 RK4 sub-steps
+//!   sensitivities A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per stage) with 7 Euler sub-steps
 //!   for the state, full steps (the cheapest setting that keeps the closed-loop trot up under all
 //!   four algorithms); and the same sensitivities with 4 Euler sub-steps, the cheapest with which
 //!   iLQR-GNMS(25) alone keeps it up. Each sample
@@ -48,7 +48,8 @@ pub struct BenchArgs {
     /// Write the results as JSON to PATH (`-`: standard output, the table then goes to stderr).
     #[arg(long)]
     pub json: Option<String>,
-    /// Only run the iteration of this mode (`euler`, `rk4`, `backward-euler` or `backward-euler-euler`) for
+    /// Only run the iteration of this mode (`euler`, `rk4`, `backward-euler`: Fig. 7's model, or
+    /// `backward-euler-x4`: the cheapest for iLQR-GNMS(25)) for
     /// `--seconds`, then print its median phases: a steady load for `perf record` or callgrind.
     #[arg(long, value_name = "MODE")]
     pub repeat: Option<String>,
@@ -342,10 +343,10 @@ fn load_average() -> Option<f64> {
 
 /// The cheapest stable discretisation of each scheme with exact sensitivities over the timed
 /// horizon, the NMPC experiment's controller model (`Fig7Config::default()`: backward-Euler
-/// sensitivities with 3 RK4 sub-steps, the cheapest setting with which the closed-loop trot stays
+/// sensitivities with 7 Euler sub-steps, the cheapest setting with which the closed-loop trot stays
 /// up under all four algorithms) and the cheapest with which it stays up under iLQR-GNMS(25) alone
 /// ([`CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS`] Euler sub-steps, iLQR diverging with it):
-/// `[euler exact, rk4 exact, backward-euler rk4, backward-euler euler]`.
+/// `[euler exact, rk4 exact, backward-euler euler x7, backward-euler euler x4]`.
 fn modes() -> Result<[Mode; 4], Box<dyn std::error::Error>> {
     let cheapest = |scheme| {
         SUBSTEPS
@@ -380,8 +381,8 @@ fn modes() -> Result<[Mode; 4], Box<dyn std::error::Error>> {
 
 /// Euler sub-steps per 4 ms stage of the cheapest controller model (backward-Euler sensitivities)
 /// with which `gnms paper fig7 --algorithm ilqr-gnms:25 --scheme euler --substeps K` trots for the
-/// 18 s (README, "Performance"): 3 fall within 0.5 s; iLQR falls at 4 and 6, and the four
-/// algorithms together need RK4 x3.
+/// 18 s (README, "Performance"): 3 fall within 0.5 s; iLQR diverges at 4 to 6, and the four
+/// algorithms together need 7 (Fig. 7's default).
 const CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS: usize = 4;
 
 fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool) -> CliResult {
@@ -390,10 +391,10 @@ fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool
         "euler" => euler,
         "rk4" => rk4,
         "backward-euler" => backward,
-        "backward-euler-euler" => cheapest_ms,
+        "backward-euler-x4" => cheapest_ms,
         other => {
             return Err(format!(
-                "unknown mode {other}: euler, rk4, backward-euler or backward-euler-euler"
+                "unknown mode {other}: euler, rk4, backward-euler or backward-euler-x4"
             )
             .into())
         }

@@ -69,8 +69,9 @@ pub struct Fig7Config {
     pub dt: f64,
     /// MPC horizon N (paper: 125).
     pub stages: usize,
-    /// RK4 sub-steps per MPC stage in the controller's model: 3 (1.33 ms), the fewest with which the
-    /// closed-loop trot stays up (2 diverge through the contacts; README).
+    /// Sub-steps per MPC stage in the controller's model: 7 Euler steps (0.57 ms), the fewest with
+    /// which the closed-loop trot stays up under all four algorithms for the 18 s (with 6, iLQR
+    /// diverges; RK4 needs 3, i.e. 12 f evaluations against 7; README).
     pub substeps: usize,
     /// The explicit scheme of those sub-steps.
     pub scheme: Scheme,
@@ -128,8 +129,8 @@ impl Default for Fig7Config {
             duration: 18.0,
             dt: 0.004,
             stages: 125,
-            substeps: 3,
-            scheme: Scheme::Rk4,
+            substeps: 7,
+            scheme: Scheme::Euler,
             sensitivity: Sensitivity::BackwardEulerApprox,
             plant_substeps: 4,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
