@@ -23,10 +23,7 @@
 //! feedback): the rate the controller sustains on this machine, as the paper's "average MPC frequency".
 
 use super::plant::{simulate, Clock, PlantModel, SimConfig, SimResult, TaskCost};
-use super::trot::{
-    self, joint_reference, Control, Stand, State, NU, NX, OMEGA, Q, QD, WF_JOINT, WF_POSE, WF_VEL,
-    W_BASE_VEL, W_JOINT, W_JOINT_VEL, W_ORIENT, W_POS_XY, W_POS_Z, W_TORQUE,
-};
+use super::trot::{self, joint_reference, Control, Stand, State, NU, NX, OMEGA, Q, W_TORQUE};
 use gnms_solver::{
     Cost, InitialGuess, Integrated, IntegratorSettings, Nmpc, NmpcError, NmpcSettings, Problem,
     RecedingCost, Scheme, Sensitivity, Settings, Solver, SolverError, StageQuadratic,
@@ -241,7 +238,7 @@ pub struct RecedingTrot {
 
 impl RecedingTrot {
     fn with_target(target: Target, dt: f64, stages: usize, torque_weight: f64) -> Self {
-        let (q, qf) = fig4_weights();
+        let (q, qf) = trot::weights();
         let offer_tail = matches!(target, Target::Tracking(_));
         let mut c = Self {
             target,
@@ -488,35 +485,6 @@ pub fn optimise_reference(config: &Fig7Config, stand: &Stand) -> Result<TrotRefe
         period,
         seam,
     })
-}
-
-/// The fig4 running weights (diagonal of Q, not yet times dt) and final weights (diagonal of Q_N).
-fn fig4_weights() -> (State, State) {
-    let mut q = State::zeros();
-    for i in 0..3 {
-        q[i] = W_ORIENT;
-    }
-    q[3] = W_POS_XY;
-    q[4] = W_POS_XY;
-    q[5] = W_POS_Z;
-    for i in 0..12 {
-        q[Q + i] = W_JOINT;
-        q[QD + i] = W_JOINT_VEL;
-    }
-    for i in OMEGA..QD {
-        q[i] = W_BASE_VEL;
-    }
-    let mut qf = State::zeros();
-    for i in 0..6 {
-        qf[i] = WF_POSE;
-    }
-    for i in 0..12 {
-        qf[Q + i] = WF_JOINT;
-    }
-    for i in OMEGA..NX {
-        qf[i] = WF_VEL;
-    }
-    (q, qf)
 }
 
 /// The controller's model: the generated HyQ dynamics over `dt` with `substeps` steps of `scheme`.

@@ -421,6 +421,36 @@ pub fn joint_reference(stand_q: &[f64], t: f64, duration: f64) -> [f64; 12] {
     q
 }
 
+/// The running weights (diagonal of Q, not yet times dt) and the final weights (diagonal of Q_N)
+/// of the module documentation; Fig. 7's tracking cost uses them too.
+pub fn weights() -> (State, State) {
+    let mut q = State::zeros();
+    for i in 0..3 {
+        q[i] = W_ORIENT;
+    }
+    q[3] = W_POS_XY;
+    q[4] = W_POS_XY;
+    q[5] = W_POS_Z;
+    for i in 0..12 {
+        q[Q + i] = W_JOINT;
+        q[QD + i] = W_JOINT_VEL;
+    }
+    for i in OMEGA..QD {
+        q[i] = W_BASE_VEL;
+    }
+    let mut qf = State::zeros();
+    for i in 0..6 {
+        qf[i] = WF_POSE;
+    }
+    for i in 0..12 {
+        qf[Q + i] = WF_JOINT;
+    }
+    for i in OMEGA..NX {
+        qf[i] = WF_VEL;
+    }
+    (q, qf)
+}
+
 /// The trot cost of the module documentation around the settled stand.
 pub fn cost(
     stand: &Stand,
@@ -428,20 +458,7 @@ pub fn cost(
     dt: f64,
 ) -> Result<QuadraticTrackingCost<NX, NU>, TrotError> {
     let duration = stages as f64 * dt;
-    let mut qdiag = State::zeros();
-    for i in 0..3 {
-        qdiag[i] = W_ORIENT;
-    }
-    qdiag[3] = W_POS_XY;
-    qdiag[4] = W_POS_XY;
-    qdiag[5] = W_POS_Z;
-    for i in 0..12 {
-        qdiag[Q + i] = W_JOINT;
-        qdiag[QD + i] = W_JOINT_VEL;
-    }
-    for i in OMEGA..QD {
-        qdiag[i] = W_BASE_VEL;
-    }
+    let (qdiag, qf) = weights();
     let q_run = SMatrix::<f64, NX, NX>::from_diagonal(&(qdiag * dt));
     let r_run = SMatrix::<f64, NU, NU>::identity() * (W_TORQUE * dt);
     let stand_q: Vec<f64> = stand.x.fixed_rows::<12>(Q).iter().copied().collect();
@@ -465,16 +482,6 @@ pub fn cost(
     }
     if let Some(last) = x_ref.last_mut() {
         *last = xf;
-    }
-    let mut qf = State::zeros();
-    for i in 0..6 {
-        qf[i] = WF_POSE;
-    }
-    for i in 0..12 {
-        qf[Q + i] = WF_JOINT;
-    }
-    for i in OMEGA..NX {
-        qf[i] = WF_VEL;
     }
     Ok(QuadraticTrackingCost::new(
         x_ref,
