@@ -131,7 +131,18 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
     sol: &mut LqSolution<NX, NU>,
 ) -> Result<(), RiccatiError> {
     backward_terminal(p, sol);
-    backward_stages(p, sol, 0..p.stages())
+    // One set of stage temporaries for the whole sweep (zeroed once, not per stage).
+    let mut work = StageWork::<NX, NU>::default();
+    for n in (0..p.stages()).rev() {
+        let models = StageModels {
+            a: &p.a[n],
+            b: &p.b[n],
+            d: &p.d[n],
+            cost: &p.stage[n],
+        };
+        sweep_stage(&mut work, models, sol, n)?;
+    }
+    Ok(())
 }
 
 /// The start of the backward sweep: S_N = sym(Q_N), s_N = q_N, and the regularisation count reset.
@@ -143,32 +154,6 @@ pub fn backward_terminal<const NX: usize, const NU: usize>(
     sol.value_hess[n_stages] = (p.terminal.hess_xx + p.terminal.hess_xx.transpose()) * 0.5;
     sol.value_grad[n_stages] = p.terminal.q_x;
     sol.regularised = 0;
-}
-
-/// The Riccati stages `stages` of [`backward_sweep`], last to first. It needs S, s of stage
-/// `stages.end` (from [`backward_terminal`] or an earlier call), so a sweep split into
-/// `backward_terminal; backward_stages(l..N); backward_stages(0..l)` does the same arithmetic in the same
-/// order as one `backward_sweep`: bit-for-bit the same result. This is what lets the NMPC loop run the
-/// tail of the sweep before the state measurement arrives (Alg. 2).
-pub fn backward_stages<const NX: usize, const NU: usize>(
-    p: &LqProblem<NX, NU>,
-    sol: &mut LqSolution<NX, NU>,
-    stages: std::ops::Range<usize>,
-) -> Result<(), RiccatiError> {
-    // Stages past N do not exist: the range is clipped rather than indexed out of bounds.
-    let end = stages.end.min(p.stages());
-    // One set of stage temporaries for the whole range (zeroed once, not per stage).
-    let mut work = StageWork::<NX, NU>::default();
-    for n in (stages.start.min(end)..end).rev() {
-        let models = StageModels {
-            a: &p.a[n],
-            b: &p.b[n],
-            d: &p.d[n],
-            cost: &p.stage[n],
-        };
-        sweep_stage(&mut work, models, sol, n)?;
-    }
-    Ok(())
 }
 
 /// The models of one stage the sweep reads: the caller may hold them outside an [`LqProblem`] (the

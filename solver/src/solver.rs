@@ -1163,7 +1163,7 @@ struct Pipeline<'a, I, const NX: usize, const NU: usize> {
 /// loop sweeps its horizon in two parts, the first interval in the feedback phase).
 ///
 /// Every stage does the same arithmetic as [`approximate`] followed by [`backward_sweep`] (the stage
-/// step is [`crate::lq::sweep_stage`], as in [`crate::lq::backward_stages`]), so the results are bit for bit
+/// step is [`crate::lq::sweep_stage`], as in [`backward_sweep`]), so the results are bit for bit
 /// theirs; errors are reported with the same precedence and stage, a sweep error only once every
 /// stage has been linearised without one.
 #[allow(clippy::too_many_arguments)]
@@ -1235,7 +1235,7 @@ where
         }
         Ok::<(), usize>(())
     };
-    // One set of stage temporaries for the whole sweep, as in `lq::backward_stages`.
+    // One set of stage temporaries for the whole sweep, as in `lq::backward_sweep`.
     let mut stage_work = StageWork::<NX, NU>::default();
 
     let LqProblem { a, b, d, stage, .. } = lq;
