@@ -672,17 +672,7 @@ where
                 times.overlapped_ms = ms(t);
             }
             false => {
-                approximate(
-                    pool,
-                    problem,
-                    &ws.x,
-                    &ws.u,
-                    &mut ws.lq,
-                    0..n,
-                    true,
-                    k,
-                    &mut times,
-                )?;
+                approximate(pool, problem, &ws.x, &ws.u, &mut ws.lq, k, &mut times)?;
                 let t = Instant::now();
                 backward_sweep(&ws.lq, &mut ws.sol).map_err(|e| SolverError::NonFiniteCost {
                     iteration: k,
@@ -1007,18 +997,16 @@ pub(crate) fn build_pool(threads: usize) -> Result<Option<rayon::ThreadPool>, So
         .map_err(|e| SolverError::ThreadPool(e.to_string()))
 }
 
-/// The LQ data of stages `stages` at (x, u): sensitivities A_n, B_n (parallel over stages), then the
-/// Gauss-Newton cost models (parallel over stages; R_n must be positive definite), and with `terminal`
-/// the terminal model at x_N. Errors name `iteration` and the lowest offending stage of the range.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn approximate<D, C, const NX: usize, const NU: usize>(
+/// The LQ data of every stage at (x, u), phase after phase (`Settings::overlap_backward` off):
+/// sensitivities A_n, B_n (parallel over stages), then the Gauss-Newton cost models (parallel over
+/// stages; R_n must be positive definite) and the terminal model at x_N. Errors name `iteration` and
+/// the lowest offending stage.
+fn approximate<D, C, const NX: usize, const NU: usize>(
     pool: Option<&rayon::ThreadPool>,
     problem: &Problem<D, C, NX, NU>,
     x: &[SVector<f64, NX>],
     u: &[SVector<f64, NU>],
     lq: &mut LqProblem<NX, NU>,
-    stages: std::ops::Range<usize>,
-    terminal: bool,
     iteration: usize,
     times: &mut PhaseTimes,
 ) -> Result<(), SolverError>
@@ -1028,13 +1016,11 @@ where
 {
     let k = iteration;
     let n = problem.stages;
-    let (s0, s1) = (stages.start.min(n), stages.end.min(n));
     let t = Instant::now();
     {
         let dynamics = &problem.dynamics;
         // The finiteness check runs where the matrices were just written (in cache, in parallel).
-        let bad = min_over_pair(pool, &mut lq.a[s0..s1], &mut lq.b[s0..s1], |j, a, b| {
-            let i = s0 + j;
+        let bad = min_over_pair(pool, &mut lq.a, &mut lq.b, |i, a, b| {
             dynamics.sensitivities(i, &x[i], &u[i], a, b);
             (!all_finite(a) || !all_finite(b)).then_some(i)
         });
@@ -1049,22 +1035,19 @@ where
 
     let t = Instant::now();
     let cost = &problem.cost;
-    let bad = min_over(pool, &mut lq.stage[s0..s1], |j, m| {
-        let i = s0 + j;
+    let bad = min_over(pool, &mut lq.stage, |i, m| {
         checked_stage_quadratic(cost, i, &x[i], &u[i], m).map(|e| LinearisationError::Cost(i, e))
     });
     if let Some(e) = bad {
         return Err(e.into_solver_error(k));
     }
-    if terminal {
-        cost.terminal_quadratic(&x[n], &mut lq.terminal);
-        let t = &lq.terminal;
-        if !(t.q.is_finite() && all_finite(&t.q_x) && all_finite(&t.hess_xx)) {
-            return Err(SolverError::NonFiniteCost {
-                iteration: k,
-                stage: n,
-            });
-        }
+    cost.terminal_quadratic(&x[n], &mut lq.terminal);
+    let tq = &lq.terminal;
+    if !(tq.q.is_finite() && all_finite(&tq.q_x) && all_finite(&tq.hess_xx)) {
+        return Err(SolverError::NonFiniteCost {
+            iteration: k,
+            stage: n,
+        });
     }
     times.quadratisation_ms += ms(t);
     Ok(())
