@@ -21,6 +21,14 @@ pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
         a_c: &mut SMatrix<f64, NX, NX>,
         b_c: &mut SMatrix<f64, NX, NU>,
     ) -> SVector<f64, NX>;
+
+    /// How many leading states are the positions q of a mechanical model x = (q, v) whose rates q' =
+    /// G(q) v depend on the state alone. Their rows of I - dt A_c are sparse and near the identity for
+    /// a small dt, and the backward-Euler sensitivities pivot on them first, which skips most of their
+    /// elimination. 0, the default, declares nothing; any value gives the same A_n, B_n up to round-off.
+    fn positions(&self) -> usize {
+        0
+    }
 }
 
 /// The discrete map of one control interval, F(x_n, u_n), and its sensitivities A_n, B_n: what the solver

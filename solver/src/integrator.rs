@@ -280,23 +280,27 @@ fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
 fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
     m: &mut [[f64; NX]; NX],
     rhs: &mut [[f64; NX]; NU],
+    lead: usize,
 ) -> bool {
     // Pivots at or below round-off of the largest entry mean a (numerically) singular m; a NaN
     // entry, skipped here, still ends in a non-finite pivot.
     let tiny = NX as f64 * f64::EPSILON * largest_abs(m.as_flattened());
     let mut perm = [0usize; NX];
+    let lead = lead.min(NX);
     let mut k0 = 0;
     while k0 < NX {
-        let ok = match NX - k0 {
-            1 => gauss_jordan_block::<NX, NU, 1, FMA>(m, rhs, k0, tiny, &mut perm),
-            2 => gauss_jordan_block::<NX, NU, 2, FMA>(m, rhs, k0, tiny, &mut perm),
-            3 => gauss_jordan_block::<NX, NU, 3, FMA>(m, rhs, k0, tiny, &mut perm),
-            _ => gauss_jordan_block::<NX, NU, GJ_BLOCK, FMA>(m, rhs, k0, tiny, &mut perm),
+        // The leading rows are pivoted among themselves: a block never straddles `lead`.
+        let end = if k0 < lead { lead } else { NX };
+        let ok = match end - k0 {
+            1 => gauss_jordan_block::<NX, NU, 1, FMA>(m, rhs, k0, end, tiny, &mut perm),
+            2 => gauss_jordan_block::<NX, NU, 2, FMA>(m, rhs, k0, end, tiny, &mut perm),
+            3 => gauss_jordan_block::<NX, NU, 3, FMA>(m, rhs, k0, end, tiny, &mut perm),
+            _ => gauss_jordan_block::<NX, NU, GJ_BLOCK, FMA>(m, rhs, k0, end, tiny, &mut perm),
         };
         if !ok {
             return false;
         }
-        k0 += GJ_BLOCK.min(NX - k0);
+        k0 += GJ_BLOCK.min(end - k0);
     }
     for k in (0..NX).rev() {
         if perm[k] != k {
@@ -326,7 +330,8 @@ fn largest_abs(v: &[f64]) -> f64 {
 /// AVX-512's 32 registers; every other column is then read and written once per four pivots.
 const GJ_BLOCK: usize = 4;
 
-/// Pivots k0..k0 + B of Gauss-Jordan elimination. First the panel, columns k0..k0 + B, is eliminated
+/// Pivots k0..k0 + B of Gauss-Jordan elimination, each the largest entry of its column in rows below
+/// it up to `end`. First the panel, columns k0..k0 + B, is eliminated
 /// one pivot after the other, recording each pivot's multiplier column f_i and 1 / pivot. Then every
 /// other column (of m and rhs) takes the B steps in one pass: the step-i factor t_i = col[k0 + i] /
 /// pivot_i needs only the panel rows of the column, which are carried along as scalars through the
@@ -334,11 +339,14 @@ const GJ_BLOCK: usize = 4;
 /// by row in step order, before the panel rows take their carried values. A row interchange of step
 /// i is applied at once to every column and to the multiplier columns already recorded, whose
 /// pending updates then meet the rows where the one-pivot-at-a-time order would have put them.
+/// A column whose panel rows are all zero has nothing to take and is skipped: with the sparse position
+/// rows of a mechanical model pivoted first, that is most columns in those blocks.
 #[inline(always)]
 fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FMA: bool>(
     m: &mut [[f64; NX]; NX],
     rhs: &mut [[f64; NX]; NU],
     k0: usize,
+    end: usize,
     tiny: f64,
     perm: &mut [usize; NX],
 ) -> bool {
@@ -351,8 +359,11 @@ fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FM
         if m[k][k].is_nan() {
             return false;
         }
-        let best = largest_abs(&m[k][k..]);
-        let p = k + m[k][k..].iter().position(|v| v.abs() == best).unwrap_or(0);
+        let best = largest_abs(&m[k][k..end]);
+        let p = k + m[k][k..end]
+            .iter()
+            .position(|v| v.abs() == best)
+            .unwrap_or(0);
         perm[k] = p;
         if p != k {
             m.iter_mut().for_each(|c| c.swap(k, p));
@@ -387,7 +398,9 @@ fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FM
         .chain(&mut rest[B..])
         .chain(rhs.iter_mut())
     {
-        gauss_jordan_update::<NX, B, FMA>(col, &f, &inv, k0);
+        if col[k0..k0 + B].iter().any(|&v| v != 0.0) {
+            gauss_jordan_update::<NX, B, FMA>(col, &f, &inv, k0);
+        }
     }
     true
 }
@@ -430,8 +443,9 @@ macro_rules! gauss_jordan_variant {
         fn $name<const NX: usize, const NU: usize>(
             m: &mut [[f64; NX]; NX],
             rhs: &mut [[f64; NX]; NU],
+            lead: usize,
         ) -> bool {
-            gauss_jordan_body::<NX, NU, $fma>(m, rhs)
+            gauss_jordan_body::<NX, NU, $fma>(m, rhs, lead)
         }
     };
 }
@@ -441,21 +455,23 @@ gauss_jordan_variant!(gauss_jordan_avx2, true, "avx2,fma");
 #[cfg(target_arch = "x86_64")]
 gauss_jordan_variant!(gauss_jordan_avx512, true, "avx512f,avx2,fma");
 
-/// m := m^-1 and rhs := m^-1 rhs (see [`gauss_jordan_body`]) with the best variant of this CPU; false
-/// when m is singular.
+/// m := m^-1 and rhs := m^-1 rhs (see [`gauss_jordan_body`]) with the best variant of this CPU, the
+/// first `lead` pivots taken among the first `lead` rows; false when m is singular or, with `lead` > 0,
+/// its leading block is.
 fn gauss_jordan<const NX: usize, const NU: usize>(
     m: &mut SMatrix<f64, NX, NX>,
     rhs: &mut SMatrix<f64, NX, NU>,
+    lead: usize,
 ) -> bool {
     let (m, rhs) = (&mut m.data.0, &mut rhs.data.0);
     match Isa::detect() {
         // SAFETY: `Isa::detect` returns these only after `is_x86_feature_detected!` confirmed every
         // feature the variant is compiled with.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { gauss_jordan_avx512(m, rhs) },
+        Isa::Avx512 => unsafe { gauss_jordan_avx512(m, rhs, lead) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { gauss_jordan_avx2(m, rhs) },
-        _ => gauss_jordan_baseline(m, rhs),
+        Isa::Avx2 => unsafe { gauss_jordan_avx2(m, rhs, lead) },
+        _ => gauss_jordan_baseline(m, rhs, lead),
     }
 }
 
@@ -494,22 +510,43 @@ impl<M> Integrated<M> {
                 *b *= dt;
             }
             Sensitivity::BackwardEulerApprox => {
-                // A = (I - dt A_c)^-1 and B = A dt B_c in one elimination, A built in place.
-                self.model.f_jac(x, u, a, b);
-                *a *= -dt;
-                for i in 0..NX {
-                    a[(i, i)] += 1.0;
-                }
-                *b *= dt;
-                // A singular I - dt A_c (an eigenvalue of A_c at 1/dt) leaves the linear model
-                // undefined: NaN makes the solver report a non-finite model at this stage.
-                if !gauss_jordan(a, b) {
+                // Position rows first, where pivoting among them fails only if I - dt dq'/dq is
+                // singular; then without that restriction, which decides.
+                let lead = self.model.positions();
+                if !(self.backward_euler(x, u, a, b, lead)
+                    || lead > 0 && self.backward_euler(x, u, a, b, 0))
+                {
+                    // A singular I - dt A_c (an eigenvalue of A_c at 1/dt) leaves the linear model
+                    // undefined: NaN makes the solver report a non-finite model at this stage.
                     a.fill(f64::NAN);
                     b.fill(f64::NAN);
                 }
             }
         }
         None
+    }
+
+    /// A = (I - dt A_c)^-1 and B = A dt B_c in one elimination, A built in place, the first `lead`
+    /// pivots among the first `lead` rows; false when that elimination finds a singular matrix.
+    fn backward_euler<const NX: usize, const NU: usize>(
+        &self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+        lead: usize,
+    ) -> bool
+    where
+        M: ContinuousModel<NX, NU>,
+    {
+        let dt = self.settings.dt;
+        self.model.f_jac(x, u, a, b);
+        *a *= -dt;
+        for i in 0..NX {
+            a[(i, i)] += 1.0;
+        }
+        *b *= dt;
+        gauss_jordan(a, b, lead)
     }
 }
 
@@ -851,12 +888,12 @@ mod tests {
                 SMatrix::from_data(nalgebra::ArrayStorage(*a)),
                 SMatrix::from_data(nalgebra::ArrayStorage(*b)),
             );
-            let ok = gauss_jordan(&mut am, &mut bm);
+            let ok = gauss_jordan(&mut am, &mut bm, 0);
             (*a, *b) = (am.data.0, bm.data.0);
             ok
         };
         for (name, (a, b)) in [
-            ("baseline", solve(gauss_jordan_baseline)),
+            ("baseline", solve(|a, b| gauss_jordan_baseline(a, b, 0))),
             ("detected", solve(dispatched)),
         ] {
             assert!(
@@ -867,17 +904,20 @@ mod tests {
         }
     }
 
-    /// Gauss-Jordan one pivot at a time, the order [`gauss_jordan_block`] reproduces.
+    /// Gauss-Jordan one pivot at a time, the order [`gauss_jordan_block`] reproduces, the first `lead`
+    /// pivots among the first `lead` rows.
     fn one_pivot_at_a_time<const NX: usize, const NU: usize, const FMA: bool>(
         m: &mut [[f64; NX]; NX],
         rhs: &mut [[f64; NX]; NU],
+        lead: usize,
     ) -> bool {
         let tiny =
             NX as f64 * f64::EPSILON * m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
         let mut perm = [0usize; NX];
         for k in 0..NX {
+            let end = if k < lead { lead } else { NX };
             let (mut p, mut best) = (k, m[k][k].abs());
-            for (i, v) in m[k].iter().enumerate().skip(k + 1) {
+            for (i, v) in m[k].iter().enumerate().take(end).skip(k + 1) {
                 if v.abs() > best {
                     (p, best) = (i, v.abs());
                 }
@@ -915,6 +955,12 @@ mod tests {
         true
     }
 
+    /// The bits of every entry, with -0 read as +0: skipping a column whose factors are all zero
+    /// leaves a -0 that adding the zero products would have made +0.
+    fn bits<const R: usize, const C: usize>(m: &[[f64; R]; C]) -> Vec<u64> {
+        m.iter().flatten().map(|v| (v + 0.0).to_bits()).collect()
+    }
+
     #[test]
     fn blocked_gauss_jordan_equals_one_pivot_at_a_time_bit_for_bit() {
         // 37 states: nine blocks of four and a last pivot alone; rows interchanged at most pivots
@@ -928,22 +974,96 @@ mod tests {
             }
         });
         let rhs = SMatrix::<f64, 37, 5>::from_fn(|i, j| ((i + 3 * j) % 7) as f64 - 3.0);
-        fn bits<const R: usize, const C: usize>(m: &[[f64; R]; C]) -> Vec<u64> {
-            m.iter().flatten().map(|v| v.to_bits()).collect()
+        for (fma, lead) in [(false, 0), (true, 0), (false, 11), (true, 11)] {
+            let (mut a, mut b) = (m.data.0, rhs.data.0);
+            let (mut a_ref, mut b_ref) = (m.data.0, rhs.data.0);
+            if fma {
+                assert!(gauss_jordan_body::<37, 5, true>(&mut a, &mut b, lead));
+                assert!(one_pivot_at_a_time::<37, 5, true>(
+                    &mut a_ref, &mut b_ref, lead
+                ));
+            } else {
+                assert!(gauss_jordan_body::<37, 5, false>(&mut a, &mut b, lead));
+                assert!(one_pivot_at_a_time::<37, 5, false>(
+                    &mut a_ref, &mut b_ref, lead
+                ));
+            }
+            assert_eq!(
+                (bits(&a), bits(&b)),
+                (bits(&a_ref), bits(&b_ref)),
+                "fma {fma}, lead {lead}"
+            );
+            // And it is the inverse.
+            let inv = SMatrix::<f64, 37, 37>::from_data(nalgebra::ArrayStorage(a));
+            assert!((m * inv - SMatrix::<f64, 37, 37>::identity()).amax() < 1e-10);
         }
-        let (mut a, mut b) = (m.data.0, rhs.data.0);
-        let (mut a_ref, mut b_ref) = (m.data.0, rhs.data.0);
-        assert!(gauss_jordan_body::<37, 5, false>(&mut a, &mut b));
-        assert!(one_pivot_at_a_time::<37, 5, false>(&mut a_ref, &mut b_ref));
-        assert_eq!((bits(&a), bits(&b)), (bits(&a_ref), bits(&b_ref)));
-        let (mut a, mut b) = (m.data.0, rhs.data.0);
-        let (mut a_ref, mut b_ref) = (m.data.0, rhs.data.0);
-        assert!(gauss_jordan_body::<37, 5, true>(&mut a, &mut b));
-        assert!(one_pivot_at_a_time::<37, 5, true>(&mut a_ref, &mut b_ref));
-        assert_eq!((bits(&a), bits(&b)), (bits(&a_ref), bits(&b_ref)));
-        // And it is the inverse.
-        let inv = SMatrix::<f64, 37, 37>::from_data(nalgebra::ArrayStorage(a));
-        assert!((m * inv - SMatrix::<f64, 37, 37>::identity()).amax() < 1e-10);
+    }
+
+    /// A mechanical model's I - dt A_c, x = (q, v) with 8 positions: q' = v + a little coupling, so the
+    /// position rows are sparse, and stiff accelerations whose columns dwarf the position pivots.
+    fn mechanical_system() -> (SMatrix<f64, 16, 16>, SMatrix<f64, 16, 4>) {
+        let dt = 4e-3;
+        let a_c = SMatrix::<f64, 16, 16>::from_fn(|i, j| {
+            let w = ((i * 7 + j * 11) % 13) as f64 / 6.0 - 1.0;
+            match (i < 8, j < 8) {
+                (true, true) => {
+                    if i % 3 == 0 && j == 2 {
+                        0.5 * w
+                    } else {
+                        0.0
+                    }
+                }
+                (true, false) => {
+                    if j == i + 8 {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                }
+                (false, true) => 4e4 * w,
+                (false, false) => 300.0 * w,
+            }
+        });
+        let b_c = SMatrix::<f64, 16, 4>::from_fn(|i, j| {
+            if i < 8 {
+                0.0
+            } else {
+                ((i + j) % 5) as f64 - 2.0
+            }
+        });
+        (SMatrix::identity() - a_c * dt, b_c * dt)
+    }
+
+    #[test]
+    fn position_rows_first_solve_a_mechanical_system_as_accurately_as_full_pivoting() {
+        let (e, rhs) = mechanical_system();
+        let residual = |lead| {
+            let (mut a, mut b) = (e, rhs);
+            assert!(gauss_jordan(&mut a, &mut b, lead));
+            let i = SMatrix::<f64, 16, 16>::identity();
+            ((e * a - i).amax(), (e * b - rhs).amax(), a, b)
+        };
+        let (ra, rb, a, b) = residual(8);
+        let (ra_full, rb_full, a_full, b_full) = residual(0);
+        assert!(ra < 1e-12 && rb < 1e-12, "residuals {ra:e} {rb:e}");
+        assert!(ra_full < 1e-12 && rb_full < 1e-12);
+        assert!((a - a_full).amax() < 1e-12 * a_full.amax());
+        assert!((b - b_full).amax() < 1e-12 * b_full.amax());
+    }
+
+    /// A leading block that is singular while the whole matrix is not: the restricted elimination
+    /// fails, which the integrator answers with unrestricted pivoting.
+    #[test]
+    fn a_singular_leading_block_fails_the_restricted_elimination_only() {
+        let (mut e, rhs) = mechanical_system();
+        e[(0, 0)] = 0.0;
+        e[(0, 2)] = 0.0;
+        let (mut a, mut b) = (e, rhs);
+        assert!(!gauss_jordan(&mut a, &mut b, 8));
+        let (mut a, mut b) = (e, rhs);
+        assert!(gauss_jordan(&mut a, &mut b, 0));
+        let r = (e * a - SMatrix::<f64, 16, 16>::identity()).amax();
+        assert!(r < 1e-14 * e.amax() * a.amax(), "residual {r:e}");
     }
 
     #[test]
@@ -954,10 +1074,10 @@ mod tests {
             m[(3, j)] = m[(1, j)] + m[(2, j)];
         }
         let (mut a, mut b) = (m, rhs);
-        assert!(!gauss_jordan(&mut a, &mut b));
+        assert!(!gauss_jordan(&mut a, &mut b, 0));
         let (mut a, mut b) = (pivoting_system().0, rhs);
         a[(4, 4)] = f64::NAN;
-        assert!(!gauss_jordan(&mut a, &mut b));
+        assert!(!gauss_jordan(&mut a, &mut b, 0));
     }
 
     #[test]
