@@ -131,6 +131,7 @@ trait Queued {
     fn name(&self) -> String;
     fn nx(&self) -> usize;
     fn nu(&self) -> usize;
+    fn positions(&self) -> usize;
     fn trace_point(&self) -> Vec<f64>;
     fn trace_f(&self, point: &[f64]) -> Result<Graph, TraceError>;
     fn trace_f_jac(&self, point: &[f64], seeding: Seeding) -> Result<Graph, TraceError>;
@@ -149,6 +150,9 @@ impl<M: GenericModel> Queued for M {
     }
     fn nu(&self) -> usize {
         GenericModel::nu(self)
+    }
+    fn positions(&self) -> usize {
+        GenericModel::positions(self)
     }
     fn trace_point(&self) -> Vec<f64> {
         GenericModel::trace_point(self)
@@ -323,6 +327,12 @@ impl<'a> Builder<'a> {
         if nx == 0 {
             return Err(dims("a model needs at least one state (nx = 0)".into()));
         }
+        let positions = m.positions();
+        if positions > nx {
+            return Err(dims(format!(
+                "positions() = {positions} exceeds the {nx} states"
+            )));
+        }
         let point = m.trace_point();
         if point.len() != nx + nu {
             return Err(dims(format!(
@@ -432,6 +442,14 @@ impl<'a> Builder<'a> {
         );
         let nxl = Literal::usize_unsuffixed(nx);
         let nul = Literal::usize_unsuffixed(nu);
+        let positions_fn = (positions > 0).then(|| {
+            let p = Literal::usize_unsuffixed(positions);
+            quote! {
+                fn positions(&self) -> usize {
+                    #p
+                }
+            }
+        });
         let jac_doc = " A_c = df/dx and B_c = df/du (column-major: `a[j][i]` = df_i/dx_j).";
         let (jac_items, jac_stats): (_, Option<FunctionStats>) = if separate_jac {
             let (items, stats) = emit::function(
@@ -515,6 +533,8 @@ impl<'a> Builder<'a> {
                     f_jac(&x.data.0[0], &u.data.0[0], &mut xdot.data.0[0], &mut a_c.data.0, &mut b_c.data.0);
                     xdot
                 }
+
+                #positions_fn
             }
 
             /// The discrete model over control intervals of length `dt`: [`SUBSTEPS`] steps of [`SCHEME`]

@@ -32,6 +32,13 @@ pub trait GenericModel {
         false
     }
 
+    /// How many leading states are positions q whose rates depend on the state alone, emitted as the
+    /// solver's `ContinuousModel::positions` (which says what the solver does with it). 0, the default,
+    /// declares nothing.
+    fn positions(&self) -> usize {
+        0
+    }
+
     /// The solve that [`GenericModel::eval_jacobian_rhs`] leaves to the emitted code, if the model
     /// has such a route (default: none). See [`DeferredSolve`].
     fn deferred_solve(&self) -> Option<DeferredSolve> {

@@ -6887,6 +6887,9 @@ impl ::gnms_solver::ContinuousModel<12, 6> for Arm6Model {
         );
         xdot
     }
+    fn positions(&self) -> usize {
+        6
+    }
 }
 /// The discrete model over control intervals of length `dt`: [`SUBSTEPS`] steps of [`SCHEME`]
 /// with the exact sensitivities of the discrete map (the solver's integrator).

@@ -375,6 +375,9 @@ impl ::gnms_solver::ContinuousModel<4, 1> for CartpoleSplitModel {
         );
         xdot
     }
+    fn positions(&self) -> usize {
+        2
+    }
 }
 /// The discrete model over control intervals of length `dt`: [`SUBSTEPS`] steps of [`SCHEME`]
 /// with the exact sensitivities of the discrete map (the solver's integrator).

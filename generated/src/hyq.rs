@@ -25792,6 +25792,9 @@ impl ::gnms_solver::ContinuousModel<36, 12> for HyqModel {
         );
         xdot
     }
+    fn positions(&self) -> usize {
+        18
+    }
 }
 /// The discrete model over control intervals of length `dt`: [`SUBSTEPS`] steps of [`SCHEME`]
 /// with the exact sensitivities of the discrete map (the solver's integrator).

@@ -81,4 +81,9 @@ impl ContinuousModel<4, 1> for CartPole {
         b_c[(3, 0)] = -c * inv_d / l;
         SVector::from([x[2], w, n1 * inv_d, n2 * inv_d / l])
     }
+
+    /// x = (cart position, pole angle, their rates).
+    fn positions(&self) -> usize {
+        2
+    }
 }

@@ -85,6 +85,13 @@ impl ContinuousModel<NX, NU> for PlantModel {
             Self::Mismatched(m) => m.f_jac(x, u, a_c, b_c),
         }
     }
+
+    fn positions(&self) -> usize {
+        match self {
+            Self::Nominal(m) => m.positions(),
+            Self::Mismatched(m) => m.positions(),
+        }
+    }
 }
 
 /// How the simulated clock charges the controller's computation.

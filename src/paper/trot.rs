@@ -201,6 +201,10 @@ impl ContinuousModel<NX, NU> for RobotDynamics {
         });
         out
     }
+
+    fn positions(&self) -> usize {
+        gnms_codegen::GenericModel::positions(&self.robot)
+    }
 }
 
 /// Horizon, discretisation and sensitivities of a trot problem.

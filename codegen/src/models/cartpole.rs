@@ -45,6 +45,10 @@ impl GenericModel for CartPole {
     fn nu(&self) -> usize {
         1
     }
+    /// x = (cart position, pole angle, their rates).
+    fn positions(&self) -> usize {
+        2
+    }
     fn eval<T: Scalar>(&self, x: &[T], u: &[T], xdot: &mut [T]) {
         let (mc, mp, l, g) = (self.cart_mass, self.pole_mass, self.length, self.gravity);
         let (s, c) = x[1].sin_cos();

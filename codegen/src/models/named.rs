@@ -29,6 +29,9 @@ impl<M: GenericModel> GenericModel for Named<M> {
     fn nu(&self) -> usize {
         self.model.nu()
     }
+    fn positions(&self) -> usize {
+        self.model.positions()
+    }
     fn eval<T: Scalar>(&self, x: &[T], u: &[T], xdot: &mut [T]) {
         self.model.eval(x, u, xdot)
     }

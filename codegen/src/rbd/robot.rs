@@ -586,6 +586,10 @@ impl GenericModel for Robot {
     fn nu(&self) -> usize {
         self.actuated.len()
     }
+    /// x = (q, v) with q' = v, or for a floating base q' = G(q) v.
+    fn positions(&self) -> usize {
+        self.base_states() + self.model.n_joints()
+    }
     /// Allocates a workspace per call (the trait is generic over the scalar, so none can be kept);
     /// hot `f64` loops use [`Robot::eval_with`]. A dimension mismatch (a caller bug) is logged and
     /// leaves `xdot` as NaN.
