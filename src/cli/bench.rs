@@ -13,7 +13,8 @@
 //!   percentile); `phases_ms` splits the median sample into the solver's phases;
 //! - `per_stage_us`: the cheapest mode's iteration time divided by N, for N from 100 to 10000
 //!   (linearity), with the workspace's memory per stage;
-//! - `rollout_speedup_2t`: time of the sensitivity and rollout phases on 1 thread over 2 threads;
+//! - `rollout_speedup_2t`: time of the sensitivity and rollout phases on 1 thread over 2 threads,
+//!   next to `parallel_ceiling_2t`, what 2 threads give on this machine for work that shares nothing;
 //! - `riccati_gflops`: the backward sweep's rate, counting [`riccati_stage_flops`] per stage, against
 //!   `matmul_gflops`, the rate of a plain `SMatrix` 36x36 product;
 //! - `generated_f_us`, `generated_jac_us`: the emitted `f` and `f_jac` (f + A_c + B_c).
@@ -134,6 +135,10 @@ struct Report {
     rollout_speedup_2t_min: f64,
     rollout_sensitivity_ms_1t: f64,
     rollout_sensitivity_ms_2t: f64,
+    /// The machine's own 2-thread throughput on independent `f_jac` loops (median of rounds, and
+    /// the best round): the ceiling of `rollout_speedup_2t`.
+    parallel_ceiling_2t: f64,
+    parallel_ceiling_2t_max: f64,
     /// The paper's best NMPC rate on HyQ (103 Hz).
     paper_rate_hz: f64,
     /// 1 / iteration time of each mode.
@@ -172,6 +177,35 @@ fn time_us(rounds: usize, calls: usize, mut f: impl FnMut()) -> f64 {
             t.elapsed().as_secs_f64() * 1e6 / calls as f64
         })
         .fold(f64::INFINITY, f64::min)
+}
+
+/// What two threads give on this machine without anything shared: `calls` generated `f_jac` on
+/// one thread against the same on each of two at once, throughput ratio (2 at best), in `rounds`
+/// rounds; (median, best). It bounds `rollout_speedup_2t`: on a virtual machine whose two cores
+/// share a physical one or compete with other guests, it stays well below 2.
+fn parallel_ceiling_2t(rounds: usize, calls: usize) -> (f64, f64) {
+    let work = || {
+        let (x, u) = ([0.1; NX], [0.0; NU]);
+        let (mut xdot, mut a, mut b) = ([0.0; NX], [[0.0; NX]; NX], [[0.0; NX]; NU]);
+        for _ in 0..calls {
+            hyq::f_jac(black_box(&x), black_box(&u), &mut xdot, &mut a, &mut b);
+            black_box((&xdot, &a, &b));
+        }
+    };
+    let ratios: Vec<f64> = (0..rounds)
+        .map(|_| {
+            let t = Instant::now();
+            work();
+            let one = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            std::thread::scope(|s| {
+                s.spawn(work);
+                work();
+            });
+            2.0 * one / t.elapsed().as_secs_f64()
+        })
+        .collect();
+    (quantile(&ratios, 0.5), quantile(&ratios, 1.0))
 }
 
 type HyqProblem =
@@ -513,6 +547,8 @@ pub fn run(args: BenchArgs) -> CliResult {
         }
     }
     drop((one, two, two_overlap));
+    let (parallel_ceiling_2t, parallel_ceiling_2t_max) =
+        parallel_ceiling_2t(if quick { 5 } else { 15 }, if quick { 2000 } else { 5000 });
     let speedup_min = quantile(&roll1, 0.0) / quantile(&roll2, 0.0);
     let (roll1, roll2) = (quantile(&roll1, 0.5), quantile(&roll2, 0.5));
     let riccati_stage_us = quantile(&back, 0.5) * 1e3 / 125.0;
@@ -610,6 +646,8 @@ pub fn run(args: BenchArgs) -> CliResult {
         overlapped_ms_2t: overlapped_ms,
         rollout_sensitivity_ms_1t: roll1,
         rollout_sensitivity_ms_2t: roll2,
+        parallel_ceiling_2t,
+        parallel_ceiling_2t_max,
         paper_rate_hz: 103.0,
     };
     let table = table(&report);
@@ -679,6 +717,10 @@ fn table(r: &Report) -> String {
         r.rollout_speedup_2t,
         r.rollout_speedup_2t_min,
         r.scaling_mode
+    );
+    s += &format!(
+        "  machine: independent f_jac loops  2 threads give {:.2}x the throughput of 1 (median), {:.2}x at best\n",
+        r.parallel_ceiling_2t, r.parallel_ceiling_2t_max
     );
     s += &format!(
         "  2 threads, phases in sequence / backward sweep overlapped {:.3} / {:.3} ms = {:.2}x ({})\n",
