@@ -17,7 +17,7 @@ use gnms::handwritten::scalar;
 use gnms::solver::lq::{backward_sweep, forward_sweep, LqProblem, LqSolution};
 use gnms::solver::{
     ContinuousModel, InitialGuess, Integrated, IntegratorSettings, LineSearch, Problem,
-    QuadraticTrackingCost, Settings, Solver, StageQuadratic, Variant,
+    QuadraticTrackingCost, Settings, Solver, StageHessian, StageQuadratic, Variant,
 };
 use nalgebra::{SMatrix, SVector};
 
@@ -94,6 +94,8 @@ fn random_lq(rng: &mut Rng) -> LqProblem<NX, NU> {
             q: 0.0,
             q_x: rng.matrix(1.0),
             q_u: rng.matrix(1.0),
+        };
+        *p.hessian.at_mut(k) = StageHessian {
             hess_xx: q * q.transpose(),
             hess_uu: SMatrix::identity(),
             hess_ux: SMatrix::zeros(),

@@ -6,7 +6,7 @@
 //! `cargo bench -p gnms-solver --bench kernels` (add a filter such as `riccati_stage` after `--`).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use gnms_solver::cost::{StageQuadratic, TerminalQuadratic};
+use gnms_solver::cost::{StageHessian, StageQuadratic, TerminalQuadratic};
 use gnms_solver::integrator::{Integrated, IntegratorSettings, Sensitivity};
 use gnms_solver::kernels::{self, Accum, Isa, StageInput, StageOutput};
 use gnms_solver::lq::{backward_sweep, factor_regularised, LqProblem, LqSolution};
@@ -238,6 +238,8 @@ fn problem(stages: usize) -> LqProblem<NX, NU> {
             q: 0.0,
             q_x: rnd(k + 4),
             q_u: rnd(k + 5),
+        };
+        *p.hessian.at_mut(n) = StageHessian {
             hess_xx: spd(k + 6),
             hess_uu: spd(k + 7),
             hess_ux: rnd::<NU, NX>(k + 8) * 0.1,
@@ -269,19 +271,19 @@ fn nalgebra_sweep(p: &LqProblem<NX, NU>, sol: &mut LqSolution<NX, NU>) {
     sol.value_hess[n_stages] = p.terminal.hess_xx;
     sol.value_grad[n_stages] = p.terminal.q_x;
     for n in (0..n_stages).rev() {
-        let (a, b, d, c) = (&p.a[n], &p.b[n], &p.d[n], &p.stage[n]);
+        let (a, b, d, c, ch) = (&p.a[n], &p.b[n], &p.d[n], &p.stage[n], p.hessian.at(n));
         let s_next = sol.value_hess[n + 1];
         let sv_next = sol.value_grad[n + 1] + s_next * d;
         let bt_s = b.transpose() * s_next;
         let h = c.q_u + b.tr_mul(&sv_next);
-        let g = c.hess_ux + bt_s * a;
-        let hm = c.hess_uu + bt_s * b;
+        let g = ch.hess_ux + bt_s * a;
+        let hm = ch.hess_uu + bt_s * b;
         let hm = (hm + hm.transpose()) * 0.5;
         let (chol, _) = factor_regularised(&hm).unwrap();
         let l = -chol.solve(&h);
         let gain = -chol.solve(&g);
         let lt_g = gain.tr_mul(&g);
-        let s = c.hess_xx
+        let s = ch.hess_xx
             + a.tr_mul(&(s_next * a))
             + gain.tr_mul(&(hm * gain))
             + lt_g
@@ -328,6 +330,7 @@ fn stage(c: &mut Criterion) {
                             b: &p.b[n],
                             d: &p.d[n],
                             cost: &p.stage[n],
+                            hess: p.hessian.at(n),
                             s_next: &hess_tail[0],
                             sv_next: &grad_tail[0],
                         };

@@ -4,19 +4,14 @@
 use crate::error::SolverError;
 use nalgebra::{SMatrix, SVector};
 
-/// Quadratic model of the stage cost around (x_n, u_n): in the increments (dx, du) it reads
-/// q + q_x' dx + q_u' du + 1/2 dx' Q dx + 1/2 du' R du + du' P dx.
-///
-/// For a Gauss-Newton method Q, R, P are the Gauss-Newton Hessian (residual Jacobians squared), not the
-/// exact Hessian: Q >= 0, R > 0 by construction.
+/// Quadratic model of the stage cost around (x_n, u_n), value and gradients: in the increments
+/// (dx, du) it reads q + q_x' dx + q_u' du + 1/2 dx' Q dx + 1/2 du' R du + du' P dx, with Q, R, P
+/// in a [`StageHessian`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct StageQuadratic<const NX: usize, const NU: usize> {
     pub q: f64,
     pub q_x: SVector<f64, NX>,
     pub q_u: SVector<f64, NU>,
-    pub hess_xx: SMatrix<f64, NX, NX>,
-    pub hess_uu: SMatrix<f64, NU, NU>,
-    pub hess_ux: SMatrix<f64, NU, NX>,
 }
 
 impl<const NX: usize, const NU: usize> Default for StageQuadratic<NX, NU> {
@@ -25,6 +20,25 @@ impl<const NX: usize, const NU: usize> Default for StageQuadratic<NX, NU> {
             q: 0.0,
             q_x: SVector::zeros(),
             q_u: SVector::zeros(),
+        }
+    }
+}
+
+/// The Hessian Q, R, P of a [`StageQuadratic`], apart because a time-invariant cost has one for all
+/// stages (15 kB at 36 states and 12 controls, a third of the solver's memory per stage).
+///
+/// For a Gauss-Newton method Q, R, P are the Gauss-Newton Hessian (residual Jacobians squared), not the
+/// exact Hessian: Q >= 0, R > 0 by construction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageHessian<const NX: usize, const NU: usize> {
+    pub hess_xx: SMatrix<f64, NX, NX>,
+    pub hess_uu: SMatrix<f64, NU, NU>,
+    pub hess_ux: SMatrix<f64, NU, NX>,
+}
+
+impl<const NX: usize, const NU: usize> Default for StageHessian<NX, NU> {
+    fn default() -> Self {
+        Self {
             hess_xx: SMatrix::zeros(),
             hess_uu: SMatrix::zeros(),
             hess_ux: SMatrix::zeros(),
@@ -57,14 +71,23 @@ impl<const NX: usize> Default for TerminalQuadratic<NX> {
 pub trait Cost<const NX: usize, const NU: usize>: Sync {
     /// L_n(x, u).
     fn stage(&self, n: usize, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64;
-    /// The Gauss-Newton model of L_n around (x, u).
+    /// The Gauss-Newton model of L_n around (x, u): value and gradients into `out`, the Hessian into
+    /// `hess` when there is one. The solver passes `None` when it holds the Hessian already: for a
+    /// cost with [`Cost::constant_hessian`], every stage after the first of each linearisation.
     fn stage_quadratic(
         &self,
         n: usize,
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
         out: &mut StageQuadratic<NX, NU>,
+        hess: Option<&mut StageHessian<NX, NU>>,
     );
+    /// Whether the Hessian of [`Cost::stage_quadratic`] is the same at every stage and point (a
+    /// quadratic cost with constant weights). The solver then stores it once, not once per stage,
+    /// and checks it once per linearisation. Asked once, when the solver is built. Default: `false`.
+    fn constant_hessian(&self) -> bool {
+        false
+    }
     /// Phi(x_N).
     fn terminal(&self, x: &SVector<f64, NX>) -> f64;
     /// The Gauss-Newton model of Phi around x.
@@ -248,15 +271,26 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
         out: &mut StageQuadratic<NX, NU>,
+        hess: Option<&mut StageHessian<NX, NU>>,
     ) {
         let ex = x - self.x_ref[n];
         let eu = u - self.u_ref[n];
         self.q.stage(n).mul_to(&ex, &mut out.q_x);
         self.r.stage(n).mul_to(&eu, &mut out.q_u);
         out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
-        out.hess_xx.copy_from(self.q.stage(n));
-        out.hess_uu.copy_from(self.r.stage(n));
-        out.hess_ux.fill(0.0);
+        if let Some(h) = hess {
+            h.hess_xx.copy_from(self.q.stage(n));
+            h.hess_uu.copy_from(self.r.stage(n));
+            h.hess_ux.fill(0.0);
+        }
+    }
+
+    /// Equal weights at every stage (held once, see [`StageWeights`]).
+    fn constant_hessian(&self) -> bool {
+        matches!(
+            (&self.q, &self.r),
+            (StageWeights::Shared(_), StageWeights::Shared(_))
+        )
     }
 
     fn terminal(&self, x: &SVector<f64, NX>) -> f64 {
@@ -303,8 +337,8 @@ mod tests {
         let ex = SVector::from([-0.8, 1.4]);
         let by_hand = 0.05 * ((q * ex).dot(&ex) + 0.3 * 2.25);
         assert!((c.stage(2, &x, &u) - by_hand).abs() < 1e-15);
-        let mut m = StageQuadratic::default();
-        c.stage_quadratic(2, &x, &u, &mut m);
+        let (mut m, mut h) = (StageQuadratic::default(), StageHessian::default());
+        c.stage_quadratic(2, &x, &u, &mut m, Some(&mut h));
         assert!((m.q - by_hand).abs() < 1e-15);
         // The model is exact: evaluate it at an increment and compare with the cost.
         let dx = SVector::from([0.3, -0.7]);
@@ -312,9 +346,9 @@ mod tests {
         let model = m.q
             + m.q_x.dot(&dx)
             + m.q_u.dot(&du)
-            + 0.5 * (m.hess_xx * dx).dot(&dx)
-            + 0.5 * (m.hess_uu * du).dot(&du)
-            + (m.hess_ux * dx).dot(&du);
+            + 0.5 * (h.hess_xx * dx).dot(&dx)
+            + 0.5 * (h.hess_uu * du).dot(&du)
+            + (h.hess_ux * dx).dot(&du);
         assert!((model - c.stage(2, &(x + dx), &(u + du))).abs() < 1e-14);
         let mut t = TerminalQuadratic::default();
         c.terminal_quadratic(&x, &mut t);
@@ -348,6 +382,9 @@ mod tests {
             assert_eq!(shared.stage(n, &x, &u), 0.5);
             assert_eq!(varying.stage(n, &x, &u), 0.5 * (1.0 + n as f64));
         }
+        // Only the shared weights make a constant Hessian.
+        assert!(shared.constant_hessian());
+        assert!(!varying.constant_hessian());
     }
 
     #[test]

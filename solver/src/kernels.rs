@@ -15,7 +15,7 @@
 //! as vectors, and products that would need a row of the left factor are done on an explicit
 //! transpose (O(n^2) copy against the O(n^3) product).
 
-use crate::cost::StageQuadratic;
+use crate::cost::{StageHessian, StageQuadratic};
 use crate::lq::H_SHIFT_INITIAL;
 use nalgebra::{SMatrix, SVector};
 
@@ -654,6 +654,7 @@ pub struct StageInput<'a, const NX: usize, const NU: usize> {
     pub b: &'a SMatrix<f64, NX, NU>,
     pub d: &'a SVector<f64, NX>,
     pub cost: &'a StageQuadratic<NX, NU>,
+    pub hess: &'a StageHessian<NX, NU>,
     /// S_{n+1}; must be symmetric (every S_n the sweep produces is; S_N is the terminal Hessian).
     pub s_next: &'a SMatrix<f64, NX, NX>,
     /// s_{n+1}.
@@ -701,7 +702,7 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     let a = &inp.a.data.0;
     let b = &inp.b.data.0;
     let s_next = &inp.s_next.data.0;
-    let c = inp.cost;
+    let (c, ch) = (inp.cost, inp.hess);
     let StageWork {
         at,
         bt,
@@ -730,9 +731,9 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     transpose_into(b, &mut bt.0);
 
     // G' = P' + A'PB; H = sym(R + B'PB); h = q_u + B' sv.
-    transpose_into(&c.hess_ux.data.0, &mut gt.0);
+    transpose_into(&ch.hess_ux.data.0, &mut gt.0);
     product::<NX, NX, NU, W, FMA>(&at.0, &Plain(&pb.0), &mut gt.0, Accum::Add, false);
-    hb.0 = c.hess_uu.data.0;
+    hb.0 = ch.hess_uu.data.0;
     product::<NU, NX, NU, W, FMA>(&bt.0, &Plain(&pb.0), &mut hb.0, Accum::Add, false);
     for j in 0..NU {
         for i in 0..NU {
@@ -756,7 +757,7 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     // S = Q + A'PA - Zn Zn' (- tau L'L) on the upper triangle in one pass over S (Q's block is
     // the accumulators' start), then sym(Q) completed and mirrored in one pass over the strided
     // entries.
-    let q = &c.hess_xx.data.0;
+    let q = &ch.hess_xx.data.0;
     let s = &mut out.s.data.0;
     let terms = Plus(
         q,

@@ -18,7 +18,7 @@ pub mod nmpc;
 pub mod solver;
 pub mod variant;
 
-pub use cost::{Cost, QuadraticTrackingCost, StageQuadratic, TerminalQuadratic};
+pub use cost::{Cost, QuadraticTrackingCost, StageHessian, StageQuadratic, TerminalQuadratic};
 pub use dynamics::{ContinuousModel, DiscreteDynamics};
 pub use error::SolverError;
 pub use integrator::{Integrated, IntegratorError, IntegratorSettings, Scheme, Sensitivity};

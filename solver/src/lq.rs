@@ -4,7 +4,7 @@
 //! Storage is one `Vec` of fixed-size matrices per quantity, allocated once for a horizon and reused, so
 //! that large states (NX = 36, NU = 12) live on the heap and the sweeps allocate nothing.
 
-use crate::cost::{StageQuadratic, TerminalQuadratic};
+use crate::cost::{StageHessian, StageQuadratic, TerminalQuadratic};
 use crate::kernels::{mul_vec, riccati_stage_in, Accum, StageInput, StageOutput, StageWork};
 use nalgebra::{Cholesky, SMatrix, SVector};
 
@@ -16,17 +16,53 @@ pub struct LqProblem<const NX: usize, const NU: usize> {
     pub b: Vec<SMatrix<f64, NX, NU>>,
     pub d: Vec<SVector<f64, NX>>,
     pub stage: Vec<StageQuadratic<NX, NU>>,
+    pub hessian: StageHessians<NX, NU>,
     pub terminal: TerminalQuadratic<NX>,
 }
 
+/// The stage Hessians of an [`LqProblem`]: one for all stages, or one per stage.
+#[derive(Debug, Clone)]
+pub enum StageHessians<const NX: usize, const NU: usize> {
+    Shared(Box<StageHessian<NX, NU>>),
+    PerStage(Vec<StageHessian<NX, NU>>),
+}
+
+impl<const NX: usize, const NU: usize> StageHessians<NX, NU> {
+    /// The Hessian of stage `n`.
+    pub fn at(&self, n: usize) -> &StageHessian<NX, NU> {
+        match self {
+            StageHessians::Shared(h) => h,
+            StageHessians::PerStage(v) => &v[n],
+        }
+    }
+
+    /// The Hessian of stage `n`, to write (shared: that of every stage).
+    pub fn at_mut(&mut self, n: usize) -> &mut StageHessian<NX, NU> {
+        match self {
+            StageHessians::Shared(h) => h,
+            StageHessians::PerStage(v) => &mut v[n],
+        }
+    }
+}
+
 impl<const NX: usize, const NU: usize> LqProblem<NX, NU> {
-    /// A zero problem of `stages` stages.
+    /// A zero problem of `stages` stages, a Hessian per stage.
     pub fn zeros(stages: usize) -> Self {
+        Self::zeros_with(stages, false)
+    }
+
+    /// A zero problem of `stages` stages, with one Hessian for all of them if `shared_hessian`.
+    pub fn zeros_with(stages: usize, shared_hessian: bool) -> Self {
         Self {
             a: vec![SMatrix::zeros(); stages],
             b: vec![SMatrix::zeros(); stages],
             d: vec![SVector::zeros(); stages],
             stage: vec![StageQuadratic::default(); stages],
+            hessian: if shared_hessian {
+                StageHessians::Shared(Box::default())
+            } else {
+                StageHessians::PerStage(vec![StageHessian::default(); stages])
+            },
             terminal: TerminalQuadratic::default(),
         }
     }
@@ -139,6 +175,7 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
             b: &p.b[n],
             d: &p.d[n],
             cost: &p.stage[n],
+            hess: p.hessian.at(n),
         };
         sweep_stage(&mut work, models, sol, n)?;
     }
@@ -163,6 +200,7 @@ pub struct StageModels<'a, const NX: usize, const NU: usize> {
     pub b: &'a SMatrix<f64, NX, NU>,
     pub d: &'a SVector<f64, NX>,
     pub cost: &'a StageQuadratic<NX, NU>,
+    pub hess: &'a StageHessian<NX, NU>,
 }
 
 /// One step of the backward sweep: S_n, s_n, the gain and feedforward of stage `n` from its models
@@ -180,6 +218,7 @@ pub fn sweep_stage<const NX: usize, const NU: usize>(
         b: models.b,
         d: models.d,
         cost: models.cost,
+        hess: models.hess,
         s_next: &hess_next[0],
         sv_next: &grad_next[0],
     };

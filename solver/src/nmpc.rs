@@ -82,8 +82,12 @@ impl<C: Cost<NX, NU>, const NX: usize, const NU: usize> Cost<NX, NU> for Station
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
         out: &mut crate::cost::StageQuadratic<NX, NU>,
+        hess: Option<&mut crate::cost::StageHessian<NX, NU>>,
     ) {
-        self.0.stage_quadratic(n, x, u, out)
+        self.0.stage_quadratic(n, x, u, out, hess)
+    }
+    fn constant_hessian(&self) -> bool {
+        self.0.constant_hessian()
     }
     fn terminal(&self, x: &SVector<f64, NX>) -> f64 {
         self.0.terminal(x)
@@ -313,6 +317,7 @@ where
         }
         let partition = Partition::new(n, settings.variant.interval_count(n)?)?;
         let pool = build_pool(settings.threads)?;
+        let lq = LqProblem::zeros_with(n, problem.cost.constant_hessian());
         Ok(Self {
             problem,
             settings,
@@ -322,7 +327,7 @@ where
             u: vec![SVector::zeros(); n],
             ref_x: vec![SVector::zeros(); n + 1],
             ref_u: vec![SVector::zeros(); n],
-            lq: LqProblem::zeros(n),
+            lq,
             sol: LqSolution::zeros(n),
             closed_next: false,
             alpha: 1.0,

@@ -14,14 +14,13 @@
 //! sum, merit, norms) is a sequential sum in stage order, so a solve is bit-for-bit identical for every
 //! thread count.
 
-use crate::cost::Cost;
-use crate::cost::StageQuadratic;
+use crate::cost::{Cost, StageHessian, StageQuadratic};
 use crate::dynamics::DiscreteDynamics;
 use crate::error::SolverError;
 use crate::kernels::StageWork;
 use crate::lq::{
     backward_sweep, backward_terminal, forward_sweep, sweep_stage, LqProblem, LqSolution,
-    StageModels,
+    StageHessians, StageModels,
 };
 use crate::variant::{Partition, Variant};
 use nalgebra::{SMatrix, SVector};
@@ -416,7 +415,7 @@ where
             u_trial: vec![SVector::zeros(); n],
             d_trial: vec![SVector::zeros(); n],
             stage_cost: vec![0.0; n],
-            lq: LqProblem::zeros(n),
+            lq: LqProblem::zeros_with(n, problem.cost.constant_hessian()),
             sol: LqSolution::zeros(n),
         };
         Ok(Self {
@@ -479,6 +478,10 @@ where
             + bytes(&lq.b)
             + bytes(&lq.d)
             + bytes(&lq.stage)
+            + match &lq.hessian {
+                StageHessians::Shared(h) => std::mem::size_of_val(&**h),
+                StageHessians::PerStage(v) => bytes(v),
+            }
             + bytes(&sol.ff)
             + bytes(&sol.gain)
             + bytes(&sol.value_hess)
@@ -1035,9 +1038,19 @@ where
 
     let t = Instant::now();
     let cost = &problem.cost;
-    let bad = min_over(pool, &mut lq.stage, |i, m| {
-        checked_stage_quadratic(cost, i, &x[i], &u[i], m).map(|e| LinearisationError::Cost(i, e))
-    });
+    if let Some(e) = shared_hessian(cost, lq, x, u, 0) {
+        return Err(e.into_solver_error(k));
+    }
+    let bad = match &mut lq.hessian {
+        StageHessians::Shared(_) => min_over(pool, &mut lq.stage, |i, m| {
+            checked_stage_quadratic(cost, i, &x[i], &u[i], m, None)
+                .map(|e| LinearisationError::Cost(i, e))
+        }),
+        StageHessians::PerStage(h) => min_over_pair(pool, &mut lq.stage, h, |i, m, h| {
+            checked_stage_quadratic(cost, i, &x[i], &u[i], m, Some(h))
+                .map(|e| LinearisationError::Cost(i, e))
+        }),
+    };
     if let Some(e) = bad {
         return Err(e.into_solver_error(k));
     }
@@ -1086,27 +1099,82 @@ impl LinearisationError {
     }
 }
 
-/// The Gauss-Newton model of stage n's cost, checked: finite, and R_n positive definite.
+/// The Gauss-Newton model of stage n's cost, checked: finite, and, with its Hessian (`hess`), R_n
+/// positive definite.
 fn checked_stage_quadratic<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
     cost: &C,
     n: usize,
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
     m: &mut StageQuadratic<NX, NU>,
+    mut hess: Option<&mut StageHessian<NX, NU>>,
 ) -> Option<CostError> {
-    cost.stage_quadratic(n, x, u, m);
-    let finite = m.q.is_finite()
-        && all_finite(&m.q_x)
-        && all_finite(&m.q_u)
-        && all_finite(&m.hess_xx)
-        && all_finite(&m.hess_uu)
-        && all_finite(&m.hess_ux);
-    if !finite {
+    cost.stage_quadratic(n, x, u, m, hess.as_deref_mut());
+    let finite = m.q.is_finite() && all_finite(&m.q_x) && all_finite(&m.q_u);
+    let hess_finite = hess
+        .as_ref()
+        .is_none_or(|h| all_finite(&h.hess_xx) && all_finite(&h.hess_uu) && all_finite(&h.hess_ux));
+    if !(finite && hess_finite) {
         Some(CostError::NonFinite)
-    } else if !crate::kernels::is_positive_definite(&m.hess_uu) {
+    } else if hess.is_some_and(|h| !crate::kernels::is_positive_definite(&h.hess_uu)) {
         Some(CostError::RNotPositiveDefinite)
     } else {
         None
+    }
+}
+
+/// A constant Hessian, once per linearisation: taken with stage `n`'s model, the first stage
+/// linearised, and checked there (its error is that stage's); nothing for a Hessian per stage.
+fn shared_hessian<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
+    cost: &C,
+    lq: &mut LqProblem<NX, NU>,
+    x: &[SVector<f64, NX>],
+    u: &[SVector<f64, NU>],
+    n: usize,
+) -> Option<LinearisationError> {
+    let StageHessians::Shared(h) = &mut lq.hessian else {
+        return None;
+    };
+    checked_stage_quadratic(cost, n, &x[n], &u[n], &mut lq.stage[n], Some(h))
+        .map(|e| LinearisationError::Cost(n, e))
+}
+
+/// Where the stages of a pipeline block find their Hessians.
+enum BlockHessians<'a, const NX: usize, const NU: usize> {
+    /// One for all stages, written before the pipeline starts.
+    Shared(&'a StageHessian<NX, NU>),
+    /// The block's own slots.
+    PerStage(&'a mut [StageHessian<NX, NU>]),
+}
+
+impl<'a, const NX: usize, const NU: usize> BlockHessians<'a, NX, NU> {
+    /// The Hessians of the stages before `at`, and of the others.
+    fn split_at(self, at: usize) -> (Self, Self) {
+        match self {
+            BlockHessians::Shared(h) => (BlockHessians::Shared(h), BlockHessians::Shared(h)),
+            BlockHessians::PerStage(v) => {
+                let (front, back) = v.split_at_mut(at);
+                (
+                    BlockHessians::PerStage(front),
+                    BlockHessians::PerStage(back),
+                )
+            }
+        }
+    }
+
+    /// The slot the cost model of the block's stage `j` writes, if it has its own.
+    fn slot(&mut self, j: usize) -> Option<&mut StageHessian<NX, NU>> {
+        match self {
+            BlockHessians::Shared(_) => None,
+            BlockHessians::PerStage(v) => Some(&mut v[j]),
+        }
+    }
+
+    fn at(&self, j: usize) -> &StageHessian<NX, NU> {
+        match self {
+            BlockHessians::Shared(h) => h,
+            BlockHessians::PerStage(v) => &v[j],
+        }
     }
 }
 
@@ -1123,6 +1191,7 @@ struct Block<'a, const NX: usize, const NU: usize> {
     a: &'a mut [SMatrix<f64, NX, NX>],
     b: &'a mut [SMatrix<f64, NX, NU>],
     m: &'a mut [StageQuadratic<NX, NU>],
+    h: BlockHessians<'a, NX, NU>,
 }
 
 /// What the pipeline's threads share: the blocks not yet claimed (last stages first), the
@@ -1178,6 +1247,7 @@ where
     if s0 >= s1 {
         return terminal_error.map_or(Ok(()), |e| Err(e.into_solver_error(iteration)));
     }
+    let first_error = lower(terminal_error, shared_hessian(cost, lq, x, u, s0));
 
     // Linearises a block (sequentially: blocks are the unit of parallelism); its first error.
     let linearise = |blk: &mut Block<'_, NX, NU>| {
@@ -1194,7 +1264,7 @@ where
             let e = if !all_finite(a) || !all_finite(b) {
                 Some(LinearisationError::Sensitivities(i))
             } else {
-                checked_stage_quadratic(cost, i, &x[i], &u[i], m)
+                checked_stage_quadratic(cost, i, &x[i], &u[i], m, blk.h.slot(j))
                     .map(|e| LinearisationError::Cost(i, e))
             };
             first = lower(first, e);
@@ -1213,6 +1283,7 @@ where
                 b: &blk.b[j],
                 d: &d[i],
                 cost: &blk.m[j],
+                hess: blk.h.at(j),
             };
             sweep_stage(work, models, sol, i).map_err(|e| e.stage)?;
         }
@@ -1221,30 +1292,47 @@ where
     // One set of stage temporaries for the whole sweep, as in `lq::backward_sweep`.
     let mut stage_work = StageWork::<NX, NU>::default();
 
-    let LqProblem { a, b, d, stage, .. } = lq;
+    let LqProblem {
+        a,
+        b,
+        d,
+        stage,
+        hessian,
+        ..
+    } = lq;
     let d = &d[..];
     // Blocks by index from the end: block k holds stages [s1 - (k + 1) B, s1 - k B) (the first one
     // shorter), so the queue hands them out in sweep order.
     let blocks = (s1 - s0).div_ceil(PIPELINE_BLOCK);
-    let tail = s1 - s0 - (blocks - 1) * PIPELINE_BLOCK;
-    let (a0, a1) = a[s0..s1].split_at_mut(tail);
-    let (b0, b1) = b[s0..s1].split_at_mut(tail);
-    let (m0, m1) = stage[s0..s1].split_at_mut(tail);
-    let queue = std::iter::once((s0, a0, b0, m0))
-        .chain(
-            a1.chunks_mut(PIPELINE_BLOCK)
-                .zip(b1.chunks_mut(PIPELINE_BLOCK))
-                .zip(m1.chunks_mut(PIPELINE_BLOCK))
-                .enumerate()
-                .map(move |(k, ((a, b), m))| (s0 + tail + k * PIPELINE_BLOCK, a, b, m)),
-        )
-        .rev()
-        .enumerate()
-        .map(|(k, (lo, a, b, m))| (k, Block { lo, a, b, m }));
+    let mut queue = Vec::with_capacity(blocks);
+    let (mut a, mut b, mut m) = (&mut a[s0..s1], &mut b[s0..s1], &mut stage[s0..s1]);
+    let mut h = match hessian {
+        StageHessians::Shared(h) => BlockHessians::Shared(&**h),
+        StageHessians::PerStage(v) => BlockHessians::PerStage(&mut v[s0..s1]),
+    };
+    let mut hi = s1;
+    while hi > s0 {
+        let lo = hi.saturating_sub(PIPELINE_BLOCK).max(s0);
+        // What is left holds stages s0..hi; the block takes lo..hi.
+        let at = lo - s0;
+        let (a_rest, a_blk) = std::mem::take(&mut a).split_at_mut(at);
+        let (b_rest, b_blk) = std::mem::take(&mut b).split_at_mut(at);
+        let (m_rest, m_blk) = std::mem::take(&mut m).split_at_mut(at);
+        let (h_rest, h_blk) = h.split_at(at);
+        queue.push(Block {
+            lo,
+            a: a_blk,
+            b: b_blk,
+            m: m_blk,
+            h: h_blk,
+        });
+        (a, b, m, h, hi) = (a_rest, b_rest, m_rest, h_rest, lo);
+    }
+    let queue = queue.into_iter().enumerate();
     let Some(pool) = pool else {
         // One thread: each block is swept right after it is linearised, while its models are still
         // in cache (the phased order streams the whole horizon through memory three times).
-        let mut error = terminal_error;
+        let mut error = first_error;
         let mut swept = Ok(());
         for (_, mut blk) in queue {
             error = lower(error, linearise(&mut blk));
@@ -1260,7 +1348,7 @@ where
     let shared = std::sync::Mutex::new(Pipeline {
         queue,
         done: (0..blocks).map(|_| None).collect(),
-        error: None,
+        error: first_error,
     });
     let ready = std::sync::Condvar::new();
     let lock = || shared.lock().unwrap_or_else(|e| e.into_inner());
@@ -1308,7 +1396,7 @@ where
         })
     });
     let error = shared.into_inner().unwrap_or_else(|e| e.into_inner()).error;
-    if let Some(e) = lower(error, terminal_error) {
+    if let Some(e) = error {
         return Err(e.into_solver_error(iteration));
     }
     swept.map_err(|stage| SolverError::NonFiniteCost { iteration, stage })
@@ -1468,10 +1556,12 @@ mod tests {
         }
     }
 
-    /// A tracking cost whose Gauss-Newton model is NaN at the stages in `bad` (its values stay finite).
+    /// A tracking cost whose Gauss-Newton model is NaN at the stages in `bad` (its values stay finite),
+    /// and which declares its constant Hessian only if `shared`.
     struct BadModels {
         inner: QuadraticTrackingCost<2, 1>,
         bad: Vec<usize>,
+        shared: bool,
     }
 
     impl Cost<2, 1> for BadModels {
@@ -1484,8 +1574,9 @@ mod tests {
             x: &SVector<f64, 2>,
             u: &SVector<f64, 1>,
             out: &mut StageQuadratic<2, 1>,
+            hess: Option<&mut StageHessian<2, 1>>,
         ) {
-            self.inner.stage_quadratic(n, x, u, out);
+            self.inner.stage_quadratic(n, x, u, out, hess);
             if self.bad.contains(&n) {
                 out.q_x[0] = f64::NAN;
             }
@@ -1495,6 +1586,9 @@ mod tests {
         }
         fn terminal_quadratic(&self, x: &SVector<f64, 2>, out: &mut TerminalQuadratic<2>) {
             self.inner.terminal_quadratic(x, out)
+        }
+        fn constant_hessian(&self) -> bool {
+            self.shared && self.inner.constant_hessian()
         }
     }
 
@@ -1526,6 +1620,7 @@ mod tests {
             cost: BadModels {
                 inner: cost,
                 bad: bad_models,
+                shared: false,
             },
             x0: SVector::from([0.1, 0.0]),
             stages,
@@ -1605,6 +1700,46 @@ mod tests {
                 run(2, false),
                 "N = {stages}, 2 threads in phases"
             );
+        }
+    }
+
+    #[test]
+    fn a_shared_hessian_gives_the_per_stage_solve_bit_for_bit() {
+        for stages in [3, 37, 130] {
+            let run = |threads, overlap, shared| {
+                let (mut p, guess) = swing_up(stages, vec![], vec![]);
+                p.cost.shared = shared;
+                let mut s = Solver::new(p, settings(threads, overlap)).unwrap();
+                assert_eq!(matches!(s.ws.lq.hessian, StageHessians::Shared(_)), shared);
+                s.initialize(&guess).unwrap();
+                (0..3)
+                    .map(|_| {
+                        s.iterate().unwrap();
+                        fingerprint(&s)
+                    })
+                    .collect::<Vec<_>>()
+            };
+            let per_stage = run(1, false, false);
+            for (threads, overlap) in [(1, false), (1, true), (2, true), (2, false)] {
+                assert_eq!(
+                    run(threads, overlap, true),
+                    per_stage,
+                    "N = {stages}, {threads} thread(s), overlap {overlap}"
+                );
+            }
+        }
+        // The bad models' errors are those of the per-stage path.
+        for bad in [vec![0], vec![90, 7]] {
+            let error = |threads, overlap, shared| {
+                let (mut p, guess) = swing_up(130, vec![], bad.clone());
+                p.cost.shared = shared;
+                let mut s = Solver::new(p, settings(threads, overlap)).unwrap();
+                s.initialize(&guess).unwrap();
+                s.iterate().unwrap_err()
+            };
+            let per_stage = error(1, false, false);
+            assert_eq!(error(1, false, true), per_stage, "{bad:?}");
+            assert_eq!(error(2, true, true), per_stage, "{bad:?}");
         }
     }
 

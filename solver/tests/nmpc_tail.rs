@@ -5,7 +5,7 @@
 
 use gnms_solver::{
     Cost, DiscreteDynamics, InitialGuess, Nmpc, NmpcError, NmpcSettings, Problem, RecedingCost,
-    SolverError, StageQuadratic, TerminalQuadratic, Variant,
+    SolverError, StageHessian, StageQuadratic, TerminalQuadratic, Variant,
 };
 use nalgebra::{SMatrix, SVector};
 
@@ -82,14 +82,26 @@ impl Cost<2, 1> for Tracking {
         let (ex, eu) = (x - self.x[self.start + n], u - self.u[self.start + n]);
         0.5 * (ex.norm_squared() + 0.1 * eu.norm_squared())
     }
-    fn stage_quadratic(&self, n: usize, x: &X, u: &U, out: &mut StageQuadratic<2, 1>) {
+    fn stage_quadratic(
+        &self,
+        n: usize,
+        x: &X,
+        u: &U,
+        out: &mut StageQuadratic<2, 1>,
+        hess: Option<&mut StageHessian<2, 1>>,
+    ) {
         let (ex, eu) = (x - self.x[self.start + n], u - self.u[self.start + n]);
         out.q = self.stage(n, x, u);
         out.q_x = ex;
         out.q_u = eu * 0.1;
-        out.hess_xx = SMatrix::identity();
-        out.hess_uu = SMatrix::identity() * 0.1;
-        out.hess_ux.fill(0.0);
+        if let Some(h) = hess {
+            h.hess_xx = SMatrix::identity();
+            h.hess_uu = SMatrix::identity() * 0.1;
+            h.hess_ux.fill(0.0);
+        }
+    }
+    fn constant_hessian(&self) -> bool {
+        true
     }
     fn terminal(&self, x: &X) -> f64 {
         0.5 * (x - self.x[self.start + N]).norm_squared()

@@ -8,7 +8,7 @@ use gnms_solver::lq::LqProblem;
 use gnms_solver::{
     ContinuousModel, Cost, InitialGuess, Integrated, IntegratorSettings, LineSearch, Problem,
     QuadraticTrackingCost, Scheme, Sensitivity, Settings, SolveResult, Solver, SolverError,
-    StageQuadratic, Status, TerminalQuadratic, Variant,
+    StageHessian, StageQuadratic, Status, TerminalQuadratic, Variant,
 };
 use nalgebra::{SMatrix, SVector};
 
@@ -145,7 +145,13 @@ fn every_variant_reaches_the_lq_optimum_in_one_full_step() {
             &mut lq.a[k],
             &mut lq.b[k],
         );
-        cost.stage_quadratic(k, &SVector::zeros(), &SVector::zeros(), &mut lq.stage[k]);
+        cost.stage_quadratic(
+            k,
+            &SVector::zeros(),
+            &SVector::zeros(),
+            &mut lq.stage[k],
+            Some(lq.hessian.at_mut(k)),
+        );
     }
     cost.terminal_quadratic(&SVector::zeros(), &mut lq.terminal);
     let (x_opt, u_opt) = dense_kkt(&lq, &x0);
@@ -474,13 +480,16 @@ impl Cost<1, 1> for BadR {
         x: &SVector<f64, 1>,
         u: &SVector<f64, 1>,
         out: &mut StageQuadratic<1, 1>,
+        hess: Option<&mut StageHessian<1, 1>>,
     ) {
         out.q = self.stage(n, x, u);
         out.q_x = *x;
         out.q_u = *u;
-        out.hess_xx = SMatrix::identity();
-        out.hess_uu = SMatrix::from([[if n == 3 { -1.0 } else { 1.0 }]]);
-        out.hess_ux = SMatrix::zeros();
+        if let Some(h) = hess {
+            h.hess_xx = SMatrix::identity();
+            h.hess_uu = SMatrix::from([[if n == 3 { -1.0 } else { 1.0 }]]);
+            h.hess_ux = SMatrix::zeros();
+        }
     }
     fn terminal(&self, x: &SVector<f64, 1>) -> f64 {
         0.5 * x[0] * x[0]
@@ -684,7 +693,13 @@ fn hyq_sized_dimensions_work_on_several_threads() {
             &mut lq.a[k],
             &mut lq.b[k],
         );
-        cost.stage_quadratic(k, &SVector::zeros(), &SVector::zeros(), &mut lq.stage[k]);
+        cost.stage_quadratic(
+            k,
+            &SVector::zeros(),
+            &SVector::zeros(),
+            &mut lq.stage[k],
+            Some(lq.hessian.at_mut(k)),
+        );
     }
     cost.terminal_quadratic(&SVector::zeros(), &mut lq.terminal);
     let (_, u_opt) = dense_kkt(&lq, &x0);

@@ -51,12 +51,12 @@ fn value_function_gradient_is_the_multiplier_of_the_dynamics() {
         let (dx, du) = dense_kkt(&p, dx0);
         let mut j = p.terminal.q_x.dot(&dx[12]) + 0.5 * (p.terminal.hess_xx * dx[12]).dot(&dx[12]);
         for k in 0..12 {
-            let s = &p.stage[k];
+            let (s, h) = (&p.stage[k], p.hessian.at(k));
             j += s.q_x.dot(&dx[k])
                 + s.q_u.dot(&du[k])
-                + 0.5 * (s.hess_xx * dx[k]).dot(&dx[k])
-                + 0.5 * (s.hess_uu * du[k]).dot(&du[k])
-                + (s.hess_ux * dx[k]).dot(&du[k]);
+                + 0.5 * (h.hess_xx * dx[k]).dot(&dx[k])
+                + 0.5 * (h.hess_uu * du[k]).dot(&du[k])
+                + (h.hess_ux * dx[k]).dot(&du[k]);
         }
         j
     };

@@ -26,7 +26,7 @@ use super::plant::{simulate, Clock, PlantModel, SimConfig, SimResult, TaskCost};
 use super::trot::{self, joint_reference, Control, Stand, State, NU, NX, OMEGA, Q, W_TORQUE};
 use gnms_solver::{
     Cost, InitialGuess, Integrated, IntegratorSettings, Nmpc, NmpcError, NmpcSettings, Problem,
-    RecedingCost, Scheme, Sensitivity, Settings, Solver, SolverError, StageQuadratic,
+    RecedingCost, Scheme, Sensitivity, Settings, Solver, SolverError, StageHessian, StageQuadratic,
     TerminalQuadratic, Variant,
 };
 use plotters::prelude::*;
@@ -312,15 +312,29 @@ impl Cost<NX, NU> for RecedingTrot {
         self.running_at(&self.x_ref[n], &self.u_ref[n], x, u)
     }
 
-    fn stage_quadratic(&self, n: usize, x: &State, u: &Control, out: &mut StageQuadratic<NX, NU>) {
+    fn stage_quadratic(
+        &self,
+        n: usize,
+        x: &State,
+        u: &Control,
+        out: &mut StageQuadratic<NX, NU>,
+        hess: Option<&mut StageHessian<NX, NU>>,
+    ) {
         let ex = x - self.x_ref[n];
         let eu = u - self.u_ref[n];
         out.q_x = ex.component_mul(&self.q_run);
         out.q_u = eu * self.r_run;
         out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
-        out.hess_xx = nalgebra::SMatrix::from_diagonal(&self.q_run);
-        out.hess_uu = nalgebra::SMatrix::identity() * self.r_run;
-        out.hess_ux.fill(0.0);
+        if let Some(h) = hess {
+            h.hess_xx = nalgebra::SMatrix::from_diagonal(&self.q_run);
+            h.hess_uu = nalgebra::SMatrix::identity() * self.r_run;
+            h.hess_ux.fill(0.0);
+        }
+    }
+
+    /// The running weights are the same at every stage and moment.
+    fn constant_hessian(&self) -> bool {
+        true
     }
 
     fn terminal(&self, x: &State) -> f64 {

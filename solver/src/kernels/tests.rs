@@ -191,9 +191,10 @@ fn one_stage<const NX: usize, const NU: usize>(rng: &mut Rng) -> LqProblem<NX, N
     let c = &mut p.stage[0];
     c.q_x = rng.mat();
     c.q_u = rng.mat();
-    c.hess_xx = rng.spd();
-    c.hess_uu = rng.spd();
-    c.hess_ux = rng.mat();
+    let h = p.hessian.at_mut(0);
+    h.hess_xx = rng.spd();
+    h.hess_uu = rng.spd();
+    h.hess_ux = rng.mat();
     p.terminal = TerminalQuadratic {
         q: 0.0,
         q_x: rng.mat(),
@@ -214,20 +215,20 @@ fn reference_stage<const NX: usize, const NU: usize>(
     SMatrix<f64, NU, NX>,
     bool,
 ) {
-    let (a, b, d, c) = (&p.a[0], &p.b[0], &p.d[0], &p.stage[0]);
+    let (a, b, d, c, ch) = (&p.a[0], &p.b[0], &p.d[0], &p.stage[0], p.hessian.at(0));
     let s_next = p.terminal.hess_xx;
     let sv_next = p.terminal.q_x + s_next * d;
     let bt_s = b.transpose() * s_next;
     let h = c.q_u + b.tr_mul(&sv_next);
-    let g = c.hess_ux + bt_s * a;
-    let hm = c.hess_uu + bt_s * b;
+    let g = ch.hess_ux + bt_s * a;
+    let hm = ch.hess_uu + bt_s * b;
     let hm = (hm + hm.transpose()) * 0.5;
     let (chol, shifted) = factor_regularised(&hm).unwrap();
     let l = -chol.solve(&h);
     let gain = -chol.solve(&g);
     let lt_g = gain.tr_mul(&g);
     let s =
-        c.hess_xx + a.tr_mul(&(s_next * a)) + gain.tr_mul(&(hm * gain)) + lt_g + lt_g.transpose();
+        ch.hess_xx + a.tr_mul(&(s_next * a)) + gain.tr_mul(&(hm * gain)) + lt_g + lt_g.transpose();
     let s = (s + s.transpose()) * 0.5;
     let sv = c.q_x + a.tr_mul(&sv_next) + g.tr_mul(&l) + gain.tr_mul(&(h + hm * l));
     (s, sv, l, gain, shifted)
@@ -241,6 +242,7 @@ fn check_stage<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, expect_s
         b: &p.b[0],
         d: &p.d[0],
         cost: &p.stage[0],
+        hess: p.hessian.at(0),
         s_next: &p.terminal.hess_xx,
         sv_next: &p.terminal.q_x,
     };
@@ -278,16 +280,17 @@ fn riccati_stage_regularises_like_lq_and_rejects_non_finite_h() {
     let mut p = one_stage::<36, 12>(&mut rng);
     // H = R + B'S'B with B = 0 and an indefinite R: needs the shift.
     p.b[0].fill(0.0);
-    p.stage[0].hess_uu = -SMatrix::identity() * 1e-6;
-    p.stage[0].hess_uu[(0, 0)] = 1.0;
+    p.hessian.at_mut(0).hess_uu = -SMatrix::identity() * 1e-6;
+    p.hessian.at_mut(0).hess_uu[(0, 0)] = 1.0;
     check_stage(&p, true);
 
-    p.stage[0].hess_uu[(3, 3)] = f64::INFINITY;
+    p.hessian.at_mut(0).hess_uu[(3, 3)] = f64::INFINITY;
     let inp = StageInput {
         a: &p.a[0],
         b: &p.b[0],
         d: &p.d[0],
         cost: &p.stage[0],
+        hess: p.hessian.at(0),
         s_next: &p.terminal.hess_xx,
         sv_next: &p.terminal.q_x,
     };
@@ -309,7 +312,7 @@ fn a_reused_stage_workspace_gives_the_result_of_a_fresh_one() {
     let mut rng = Rng(23);
     let mut first = one_stage::<36, 12>(&mut rng);
     first.b[0].fill(0.0);
-    first.stage[0].hess_uu = -SMatrix::identity() * 1e3;
+    first.hessian.at_mut(0).hess_uu = -SMatrix::identity() * 1e3;
     let second = one_stage::<36, 12>(&mut rng);
     let run = |p: &LqProblem<36, 12>, isa: Isa, work: Option<&mut StageWork<36, 12>>| {
         let inp = StageInput {
@@ -317,6 +320,7 @@ fn a_reused_stage_workspace_gives_the_result_of_a_fresh_one() {
             b: &p.b[0],
             d: &p.d[0],
             cost: &p.stage[0],
+            hess: p.hessian.at(0),
             s_next: &p.terminal.hess_xx,
             sv_next: &p.terminal.q_x,
         };

@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 use gnms_solver::lq::LqProblem;
-use gnms_solver::{ContinuousModel, StageQuadratic};
+use gnms_solver::{ContinuousModel, StageHessian, StageQuadratic};
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
 /// xorshift64*: reproducible numbers without a dependency.
@@ -32,7 +32,7 @@ pub fn random_lq<const NX: usize, const NU: usize>(rng: &mut Rng, n: usize) -> L
         p.a[k] = SMatrix::identity() + rng.matrix(0.3);
         p.b[k] = rng.matrix(1.0);
         p.d[k] = rng.matrix(0.5);
-        p.stage[k] = random_stage(rng);
+        (p.stage[k], *p.hessian.at_mut(k)) = random_stage(rng);
     }
     let m: SMatrix<f64, NX, NX> = rng.matrix(1.0);
     p.terminal.hess_xx = m * m.transpose();
@@ -40,7 +40,9 @@ pub fn random_lq<const NX: usize, const NU: usize>(rng: &mut Rng, n: usize) -> L
     p
 }
 
-fn random_stage<const NX: usize, const NU: usize>(rng: &mut Rng) -> StageQuadratic<NX, NU> {
+fn random_stage<const NX: usize, const NU: usize>(
+    rng: &mut Rng,
+) -> (StageQuadratic<NX, NU>, StageHessian<NX, NU>) {
     let mx: SMatrix<f64, NX, NX> = rng.matrix(1.0);
     let mu: SMatrix<f64, NU, NX> = rng.matrix(1.0);
     let ru: SMatrix<f64, NU, NU> = rng.matrix(1.0);
@@ -49,14 +51,19 @@ fn random_stage<const NX: usize, const NU: usize>(rng: &mut Rng) -> StageQuadrat
     let hess_ux = mu * mx.transpose();
     let hess_uu =
         mu * mu.transpose() + ru * ru.transpose() + SMatrix::<f64, NU, NU>::identity() * 0.1;
-    StageQuadratic {
+    let gradient = StageQuadratic {
         q: 0.0,
         q_x: rng.matrix(1.0),
         q_u: rng.matrix(1.0),
-        hess_xx,
-        hess_uu,
-        hess_ux,
-    }
+    };
+    (
+        gradient,
+        StageHessian {
+            hess_xx,
+            hess_uu,
+            hess_ux,
+        },
+    )
 }
 
 /// Solves the LQ problem with dx_0 = `dx0` by assembling its KKT system densely and factorising it with LU.
@@ -74,21 +81,21 @@ pub fn dense_kkt<const NX: usize, const NU: usize>(
     let mut kkt = DMatrix::<f64>::zeros(nz + nc, nz + nc);
     let mut rhs = DVector::<f64>::zeros(nz + nc);
     for k in 0..n {
-        let s = &p.stage[k];
+        let (s, h) = (&p.stage[k], p.hessian.at(k));
         for i in 0..NX {
             rhs[xi(k) + i] = -s.q_x[i];
             for j in 0..NX {
-                kkt[(xi(k) + i, xi(k) + j)] = s.hess_xx[(i, j)];
+                kkt[(xi(k) + i, xi(k) + j)] = h.hess_xx[(i, j)];
             }
         }
         for i in 0..NU {
             rhs[ui(k) + i] = -s.q_u[i];
             for j in 0..NU {
-                kkt[(ui(k) + i, ui(k) + j)] = s.hess_uu[(i, j)];
+                kkt[(ui(k) + i, ui(k) + j)] = h.hess_uu[(i, j)];
             }
             for j in 0..NX {
-                kkt[(ui(k) + i, xi(k) + j)] = s.hess_ux[(i, j)];
-                kkt[(xi(k) + j, ui(k) + i)] = s.hess_ux[(i, j)];
+                kkt[(ui(k) + i, xi(k) + j)] = h.hess_ux[(i, j)];
+                kkt[(xi(k) + j, ui(k) + i)] = h.hess_ux[(i, j)];
             }
         }
     }
