@@ -108,42 +108,74 @@ pub trait Cost<const NX: usize, const NU: usize>: Sync {
 pub struct QuadraticTrackingCost<const NX: usize, const NU: usize> {
     x_ref: Vec<SVector<f64, NX>>,
     u_ref: Vec<SVector<f64, NU>>,
-    q: StageWeights<SMatrix<f64, NX, NX>>,
-    r: StageWeights<SMatrix<f64, NU, NU>>,
+    q: StageWeights<NX>,
+    r: StageWeights<NU>,
     q_final: SMatrix<f64, NX, NX>,
 }
 
 /// The weights of all stages, held once when they are all equal: a time-invariant cost over a long
 /// horizon would otherwise keep N copies of Q (10 kB per stage at 36 states), and every
-/// quadratisation and cost evaluation would stream them through memory.
+/// quadratisation and cost evaluation would stream them through memory. Equal diagonal weights (the
+/// usual tracking cost) are held as their diagonal, which makes W e an entrywise product instead of
+/// a dense matrix-vector product (the same value: the off-diagonal terms are exact zeros).
 #[derive(Debug, Clone)]
-enum StageWeights<M> {
-    Shared(M),
-    PerStage(Vec<M>),
+enum StageWeights<const N: usize> {
+    Diagonal(SVector<f64, N>),
+    Shared(SMatrix<f64, N, N>),
+    PerStage(Vec<SMatrix<f64, N, N>>),
 }
 
-impl<M: PartialEq> StageWeights<M> {
+impl<const N: usize> StageWeights<N> {
     /// From one weight per stage (at least one).
-    fn new(mut w: Vec<M>) -> Self {
+    fn new(mut w: Vec<SMatrix<f64, N, N>>) -> Self {
         if w.windows(2).all(|p| p[0] == p[1]) {
             w.truncate(1);
             if let Some(m) = w.pop() {
-                return StageWeights::Shared(m);
+                let off_diagonal_zero = m
+                    .column_iter()
+                    .enumerate()
+                    .all(|(j, c)| c.iter().enumerate().all(|(i, v)| i == j || *v == 0.0));
+                return if off_diagonal_zero {
+                    StageWeights::Diagonal(SVector::from_fn(|i, _| m[(i, i)]))
+                } else {
+                    StageWeights::Shared(m)
+                };
             }
         }
         StageWeights::PerStage(w)
     }
 
-    fn stage(&self, n: usize) -> &M {
+    /// out = W_n e.
+    fn mul_to(&self, n: usize, e: &SVector<f64, N>, out: &mut SVector<f64, N>) {
         match self {
-            StageWeights::Shared(m) => m,
-            StageWeights::PerStage(w) => &w[n],
+            StageWeights::Diagonal(d) => *out = e.component_mul(d),
+            // `mul_to` reads the weights in place: `w * e` would copy the N x N matrix first.
+            StageWeights::Shared(m) => m.mul_to(e, out),
+            StageWeights::PerStage(w) => w[n].mul_to(e, out),
         }
+    }
+
+    /// out = W_n.
+    fn copy_to(&self, n: usize, out: &mut SMatrix<f64, N, N>) {
+        match self {
+            StageWeights::Diagonal(d) => {
+                out.fill(0.0);
+                for (i, v) in d.iter().enumerate() {
+                    out[(i, i)] = *v;
+                }
+            }
+            StageWeights::Shared(m) => out.copy_from(m),
+            StageWeights::PerStage(w) => out.copy_from(&w[n]),
+        }
+    }
+
+    fn is_constant(&self) -> bool {
+        !matches!(self, StageWeights::PerStage(_))
     }
 
     fn heap_bytes(&self) -> usize {
         match self {
-            StageWeights::Shared(_) => 0,
+            StageWeights::Diagonal(_) | StageWeights::Shared(_) => 0,
             StageWeights::PerStage(w) => std::mem::size_of_val(&w[..]),
         }
     }
@@ -258,10 +290,9 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX
     fn stage(&self, n: usize, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
         let ex = x - self.x_ref[n];
         let eu = u - self.u_ref[n];
-        // `mul_to` reads the weights in place: `self.q[n] * ex` would copy the NX x NX matrix first.
         let (mut qx, mut ru) = (SVector::<f64, NX>::zeros(), SVector::<f64, NU>::zeros());
-        self.q.stage(n).mul_to(&ex, &mut qx);
-        self.r.stage(n).mul_to(&eu, &mut ru);
+        self.q.mul_to(n, &ex, &mut qx);
+        self.r.mul_to(n, &eu, &mut ru);
         0.5 * (qx.dot(&ex) + ru.dot(&eu))
     }
 
@@ -275,22 +306,19 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX
     ) {
         let ex = x - self.x_ref[n];
         let eu = u - self.u_ref[n];
-        self.q.stage(n).mul_to(&ex, &mut out.q_x);
-        self.r.stage(n).mul_to(&eu, &mut out.q_u);
+        self.q.mul_to(n, &ex, &mut out.q_x);
+        self.r.mul_to(n, &eu, &mut out.q_u);
         out.q = 0.5 * (out.q_x.dot(&ex) + out.q_u.dot(&eu));
         if let Some(h) = hess {
-            h.hess_xx.copy_from(self.q.stage(n));
-            h.hess_uu.copy_from(self.r.stage(n));
+            self.q.copy_to(n, &mut h.hess_xx);
+            self.r.copy_to(n, &mut h.hess_uu);
             h.hess_ux.fill(0.0);
         }
     }
 
     /// Equal weights at every stage (held once, see [`StageWeights`]).
     fn constant_hessian(&self) -> bool {
-        matches!(
-            (&self.q, &self.r),
-            (StageWeights::Shared(_), StageWeights::Shared(_))
-        )
+        self.q.is_constant() && self.r.is_constant()
     }
 
     fn terminal(&self, x: &SVector<f64, NX>) -> f64 {
@@ -385,6 +413,29 @@ mod tests {
         // Only the shared weights make a constant Hessian.
         assert!(shared.constant_hessian());
         assert!(!varying.constant_hessian());
+    }
+
+    #[test]
+    fn diagonal_weights_give_the_dense_products_exactly() {
+        let q = SMatrix::<f64, 3, 3>::from_diagonal(&SVector::from([2.0, 0.3, 7.0]));
+        let r = SMatrix::<f64, 2, 2>::from_diagonal(&SVector::from([0.1, 0.9]));
+        let xr = SVector::from([0.3, -1.0, 0.25]);
+        let ur = SVector::from([0.5, -0.5]);
+        let c = QuadraticTrackingCost::time_invariant(4, 0.1, xr, ur, q, r, xr, q * 10.0).unwrap();
+        assert!(matches!(c.q, StageWeights::Diagonal(_)) && c.constant_hessian());
+        let (x, u) = (SVector::from([0.7, 0.1, -2.0]), SVector::from([0.2, 1.3]));
+        // Dense products with the same (dt-scaled) weights.
+        let (qd, rd) = (q * 0.1, r * 0.1);
+        let (qe, re) = (qd * (x - xr), rd * (u - ur));
+        assert_eq!(
+            c.stage(1, &x, &u),
+            0.5 * (qe.dot(&(x - xr)) + re.dot(&(u - ur)))
+        );
+        let (mut m, mut h) = (StageQuadratic::default(), StageHessian::default());
+        c.stage_quadratic(1, &x, &u, &mut m, Some(&mut h));
+        assert_eq!((m.q_x, m.q_u), (qe, re));
+        assert_eq!((h.hess_xx, h.hess_uu), (qd, rd));
+        assert_eq!(h.hess_ux, SMatrix::<f64, 2, 3>::zeros());
     }
 
     #[test]
