@@ -136,9 +136,9 @@ struct Report {
     rollout_sensitivity_ms_1t: f64,
     rollout_sensitivity_ms_2t: f64,
     /// The machine's own 2-thread throughput on independent `f_jac` loops (median of rounds, and
-    /// the best round): the ceiling of `rollout_speedup_2t`.
+    /// the range of the rounds): the ceiling of `rollout_speedup_2t`.
     parallel_ceiling_2t: f64,
-    parallel_ceiling_2t_max: f64,
+    parallel_ceiling_2t_range: [f64; 2],
     /// The paper's best NMPC rate on HyQ (103 Hz).
     paper_rate_hz: f64,
     /// 1 / iteration time of each mode.
@@ -181,9 +181,10 @@ fn time_us(rounds: usize, calls: usize, mut f: impl FnMut()) -> f64 {
 
 /// What two threads give on this machine without anything shared: `calls` generated `f_jac` on
 /// one thread against the same on each of two at once, throughput ratio (2 at best), in `rounds`
-/// rounds; (median, best). It bounds `rollout_speedup_2t`: on a virtual machine whose two cores
-/// share a physical one or compete with other guests, it stays well below 2.
-fn parallel_ceiling_2t(rounds: usize, calls: usize) -> (f64, f64) {
+/// rounds; (median, [least, greatest]). It bounds `rollout_speedup_2t`: on a virtual machine whose
+/// two cores share a physical one or compete with other guests, it stays well below 2. (A round
+/// above 2 had its one-thread half slowed by something else.)
+fn parallel_ceiling_2t(rounds: usize, calls: usize) -> (f64, [f64; 2]) {
     let work = || {
         let (x, u) = ([0.1; NX], [0.0; NU]);
         let (mut xdot, mut a, mut b) = ([0.0; NX], [[0.0; NX]; NX], [[0.0; NX]; NU]);
@@ -205,7 +206,10 @@ fn parallel_ceiling_2t(rounds: usize, calls: usize) -> (f64, f64) {
             2.0 * one / t.elapsed().as_secs_f64()
         })
         .collect();
-    (quantile(&ratios, 0.5), quantile(&ratios, 1.0))
+    (
+        quantile(&ratios, 0.5),
+        [quantile(&ratios, 0.0), quantile(&ratios, 1.0)],
+    )
 }
 
 type HyqProblem =
@@ -547,7 +551,7 @@ pub fn run(args: BenchArgs) -> CliResult {
         }
     }
     drop((one, two, two_overlap));
-    let (parallel_ceiling_2t, parallel_ceiling_2t_max) =
+    let (parallel_ceiling_2t, parallel_ceiling_2t_range) =
         parallel_ceiling_2t(if quick { 5 } else { 15 }, if quick { 2000 } else { 5000 });
     let speedup_min = quantile(&roll1, 0.0) / quantile(&roll2, 0.0);
     let (roll1, roll2) = (quantile(&roll1, 0.5), quantile(&roll2, 0.5));
@@ -647,7 +651,7 @@ pub fn run(args: BenchArgs) -> CliResult {
         rollout_sensitivity_ms_1t: roll1,
         rollout_sensitivity_ms_2t: roll2,
         parallel_ceiling_2t,
-        parallel_ceiling_2t_max,
+        parallel_ceiling_2t_range,
         paper_rate_hz: 103.0,
     };
     let table = table(&report);
@@ -719,8 +723,8 @@ fn table(r: &Report) -> String {
         r.scaling_mode
     );
     s += &format!(
-        "  machine: independent f_jac loops  2 threads give {:.2}x the throughput of 1 (median), {:.2}x at best\n",
-        r.parallel_ceiling_2t, r.parallel_ceiling_2t_max
+        "  machine: independent f_jac loops  2 threads give {:.2}x the throughput of 1 (median; rounds {:.2}-{:.2}x)\n",
+        r.parallel_ceiling_2t, r.parallel_ceiling_2t_range[0], r.parallel_ceiling_2t_range[1]
     );
     s += &format!(
         "  2 threads, phases in sequence / backward sweep overlapped {:.3} / {:.3} ms = {:.2}x ({})\n",
