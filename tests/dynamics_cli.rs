@@ -18,9 +18,12 @@ fn rows(cases: &[Value], key: &str) -> Vec<Value> {
 }
 
 fn run_dynamics(args: &[&str], input: &Value) -> Result<Value, String> {
-    let dir = std::env::temp_dir().join(format!("gnms-dynamics-cli-{}", std::process::id()));
+    // A directory per call (tests run in parallel), removed once the command has read it.
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("gnms-dynamics-cli-{}-{call}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
-    let file = dir.join(format!("{}.json", args.join("_").replace('/', "_")));
+    let file = dir.join("input.json");
     std::fs::write(&file, input.to_string()).map_err(|e| e.to_string())?;
     let out = Command::new(env!("CARGO_BIN_EXE_gnms"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
@@ -30,7 +33,9 @@ fn run_dynamics(args: &[&str], input: &Value) -> Result<Value, String> {
         .arg(&file)
         .args(["--json", "-"])
         .output()
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| e.to_string());
+    std::fs::remove_dir_all(&dir).ok();
+    let out = out?;
     if !out.status.success() {
         return Err(String::from_utf8_lossy(&out.stderr).into_owned());
     }
