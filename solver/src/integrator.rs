@@ -284,7 +284,7 @@ fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
 ) -> bool {
     // Pivots at or below round-off of the largest entry mean a (numerically) singular m; a NaN
     // entry, skipped here, still ends in a non-finite pivot.
-    let tiny = NX as f64 * f64::EPSILON * largest_abs(m.as_flattened());
+    let tiny = NX as f64 * f64::EPSILON * largest_abs::<32>(m.as_flattened());
     let mut perm = [0usize; NX];
     let lead = lead.min(NX);
     let mut k0 = 0;
@@ -310,20 +310,33 @@ fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
     true
 }
 
-/// max |v| over `v`, NaN skipped (as `f64::max` skips it), in eight running maxima so that the loop
-/// vectorises; 0 for an empty slice.
+/// max |v| over `v`, NaN skipped (never larger), 0 for an empty slice, in L running maxima so that
+/// the loop vectorises, merged pairwise at the end. L = 32 (four AVX-512 registers) for a long slice,
+/// which one register's chain of dependent maxima would make several times slower; L = 8 for a column.
 #[inline(always)]
-fn largest_abs(v: &[f64]) -> f64 {
-    let mut lanes = [0.0f64; 8];
-    let mut chunks = v.chunks_exact(8);
+fn largest_abs<const L: usize>(v: &[f64]) -> f64 {
+    let mut lanes = [0.0f64; L];
+    let mut chunks = v.chunks_exact(L);
     for c in &mut chunks {
         for (l, x) in lanes.iter_mut().zip(c) {
-            let a = x.abs();
-            *l = if a > *l { a } else { *l };
+            *l = if x.abs() > *l { x.abs() } else { *l };
         }
     }
-    let rest = chunks.remainder().iter().map(|x| x.abs());
-    lanes.into_iter().chain(rest).fold(0.0f64, f64::max)
+    for (l, x) in lanes.iter_mut().zip(chunks.remainder()) {
+        *l = if x.abs() > *l { x.abs() } else { *l };
+    }
+    let mut w = L / 2;
+    while w > 0 {
+        for l in 0..w {
+            lanes[l] = if lanes[l + w] > lanes[l] {
+                lanes[l + w]
+            } else {
+                lanes[l]
+            };
+        }
+        w /= 2;
+    }
+    lanes[0]
 }
 
 /// Pivots per block of [`gauss_jordan_body`]. Four multiplier columns of a 36-state model fill 18 of
@@ -359,7 +372,7 @@ fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FM
         if m[k][k].is_nan() {
             return false;
         }
-        let best = largest_abs(&m[k][k..end]);
+        let best = largest_abs::<8>(&m[k][k..end]);
         let p = k + m[k][k..end]
             .iter()
             .position(|v| v.abs() == best)
