@@ -291,11 +291,14 @@ fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
     while k0 < NX {
         // The leading rows are pivoted among themselves: a block never straddles `lead`.
         let end = if k0 < lead { lead } else { NX };
+        let sparse = k0 < lead;
         let ok = match end - k0 {
-            1 => gauss_jordan_block::<NX, NU, 1, FMA>(m, rhs, k0, end, tiny, &mut perm),
-            2 => gauss_jordan_block::<NX, NU, 2, FMA>(m, rhs, k0, end, tiny, &mut perm),
-            3 => gauss_jordan_block::<NX, NU, 3, FMA>(m, rhs, k0, end, tiny, &mut perm),
-            _ => gauss_jordan_block::<NX, NU, GJ_BLOCK, FMA>(m, rhs, k0, end, tiny, &mut perm),
+            1 => gauss_jordan_block::<NX, NU, 1, FMA>(m, rhs, k0, end, sparse, tiny, &mut perm),
+            2 => gauss_jordan_block::<NX, NU, 2, FMA>(m, rhs, k0, end, sparse, tiny, &mut perm),
+            3 => gauss_jordan_block::<NX, NU, 3, FMA>(m, rhs, k0, end, sparse, tiny, &mut perm),
+            _ => gauss_jordan_block::<NX, NU, GJ_BLOCK, FMA>(
+                m, rhs, k0, end, sparse, tiny, &mut perm,
+            ),
         };
         if !ok {
             return false;
@@ -352,14 +355,18 @@ const GJ_BLOCK: usize = 4;
 /// by row in step order, before the panel rows take their carried values. A row interchange of step
 /// i is applied at once to every column and to the multiplier columns already recorded, whose
 /// pending updates then meet the rows where the one-pivot-at-a-time order would have put them.
-/// A column whose panel rows are all zero has nothing to take and is skipped: with the sparse position
-/// rows of a mechanical model pivoted first, that is most columns in those blocks.
+/// In the blocks of the leading (`sparse`) rows, a column whose panel rows are all zero has nothing
+/// to take and is skipped: with the sparse position rows of a mechanical model pivoted first, that is
+/// most columns in those blocks. The other blocks (all of them with `lead` 0) test nothing: fill-in
+/// has made their columns dense, and there the test cost more than it saved (HyQ's velocity blocks,
+/// the dense benchmark).
 #[inline(always)]
 fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FMA: bool>(
     m: &mut [[f64; NX]; NX],
     rhs: &mut [[f64; NX]; NU],
     k0: usize,
     end: usize,
+    sparse: bool,
     tiny: f64,
     perm: &mut [usize; NX],
 ) -> bool {
@@ -411,7 +418,14 @@ fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FM
         .chain(&mut rest[B..])
         .chain(rhs.iter_mut())
     {
-        if col[k0..k0 + B].iter().any(|&v| v != 0.0) {
+        // v != 0.0 (NaN included) is (bits << 1) != 0: one test of the panel rows' OR instead of a
+        // branch per row.
+        if !sparse
+            || col[k0..k0 + B]
+                .iter()
+                .fold(0u64, |a, v| a | v.to_bits() << 1)
+                != 0
+        {
             gauss_jordan_update::<NX, B, FMA>(col, &f, &inv, k0);
         }
     }
