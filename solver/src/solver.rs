@@ -644,11 +644,7 @@ where
 
     /// One iteration of Algorithm 1 from the current iterate.
     pub fn iterate(&mut self) -> Result<IterationOutcome, SolverError> {
-        let mut st = self.state.ok_or(SolverError::NotInitialized)?;
-        let k = st.iteration + 1;
-        let t_start = Instant::now();
-        let mut times = PhaseTimes::default();
-        let n = self.problem.stages;
+        let st = self.state.ok_or(SolverError::NotInitialized)?;
         let Self {
             problem,
             settings,
@@ -657,182 +653,17 @@ where
             ws,
             ..
         } = self;
-        let pool = pool.as_ref();
-
-        match settings.overlap_backward {
-            true => {
-                let t = Instant::now();
-                linearise_and_sweep(
-                    pool,
-                    problem,
-                    &ws.x,
-                    &ws.u,
-                    &mut ws.lq,
-                    &mut ws.sol,
-                    0..n,
-                    k,
-                )?;
-                times.overlapped_ms = ms(t);
-            }
-            false => {
-                approximate(pool, problem, &ws.x, &ws.u, &mut ws.lq, k, &mut times)?;
-                let t = Instant::now();
-                backward_sweep(&ws.lq, &mut ws.sol).map_err(|e| SolverError::NonFiniteCost {
-                    iteration: k,
-                    stage: e.stage,
-                })?;
-                times.backward_ms = ms(t);
-            }
+        // The whole iteration runs inside the pool: the parallel regions in it start from a pool
+        // thread, so the caller blocks and is woken once per iteration, not once per region (on
+        // this 2-core VM each wake-up of a blocked thread took 25-150 us).
+        let (outcome, state) = match pool.as_ref() {
+            Some(p) => p.install(|| iteration(Some(p), problem, settings, partition, ws, st))?,
+            None => iteration(None, problem, settings, partition, ws, st)?,
+        };
+        if let Some(state) = state {
+            self.state = Some(state);
         }
-
-        let t = Instant::now();
-        forward_sweep(&ws.lq, &mut ws.sol);
-        if let MeritWeight::Auto = settings.merit_weight {
-            let lambda_max = (0..n)
-                .map(|i| {
-                    // lambda = s + S dx, with S read in place (`S * dx` would copy it first).
-                    let mut lambda = ws.sol.value_grad[i + 1];
-                    let (s, dx) = (&ws.sol.value_hess[i + 1], &ws.sol.dx[i + 1]);
-                    crate::kernels::mul_vec(s, dx, &mut lambda, crate::kernels::Accum::Add);
-                    lambda.amax()
-                })
-                .fold(0.0, f64::max);
-            st.merit_weight = st.merit_weight.max(2.0 * lambda_max);
-        }
-        let mu = st.merit_weight;
-        // Directional derivative of the merit along the LQ step (the linearised defects vanish at alpha=1).
-        let mut slope = ws.lq.terminal.q_x.dot(&ws.sol.dx[n]) - mu * st.defect_sum;
-        for i in 0..n {
-            slope += ws.lq.stage[i].q_x.dot(&ws.sol.dx[i]) + ws.lq.stage[i].q_u.dot(&ws.sol.du[i]);
-        }
-        times.forward_ms = ms(t);
-
-        // Globalisation: rollouts of the shooting intervals from the updated starts.
-        let t_ls = Instant::now();
-        let merit0 = st.cost + mu * st.defect_sum;
-        let (contraction, max_trials, armijo) = match settings.line_search {
-            LineSearch::FullStep => (1.0, 1, None),
-            LineSearch::Backtracking {
-                contraction,
-                max_trials,
-                armijo,
-            } => (contraction, max_trials, Some(armijo)),
-        };
-        let mut alpha = 1.0;
-        let mut accepted = None;
-        let mut trials = 0;
-        for _ in 0..max_trials {
-            trials += 1;
-            let t = Instant::now();
-            for i in 0..=n {
-                ws.x_trial[i] = ws.x[i] + ws.sol.dx[i] * alpha;
-            }
-            for i in 0..n {
-                ws.u_trial[i] = ws.u[i] + ws.sol.du[i] * alpha;
-            }
-            let policy = Policy {
-                x_ref: &ws.x,
-                u_ref: &ws.u,
-                ff: &ws.sol.ff,
-                alpha,
-                gain: &ws.sol.gain,
-            };
-            let blown = rollout(
-                pool,
-                partition,
-                &problem.dynamics,
-                settings.variant.closed_loop.then_some(&policy),
-                &mut ws.x_trial,
-                &mut ws.u_trial,
-                &mut ws.d_trial,
-                0..partition.intervals(),
-            );
-            times.rollout_ms += ms(t);
-            let outcome = match blown {
-                Some(stage) => Err(stage),
-                None => evaluate_cost(
-                    pool,
-                    &problem.cost,
-                    &ws.x_trial,
-                    &ws.u_trial,
-                    &mut ws.stage_cost,
-                ),
-            };
-            match (outcome, armijo) {
-                (Err(stage), None) => {
-                    return Ok(IterationOutcome::Stopped(Status::Diverged {
-                        iteration: k,
-                        stage,
-                    }));
-                }
-                (Ok(cost), None) => {
-                    accepted = Some(cost);
-                    break;
-                }
-                (Ok(cost), Some(c)) => {
-                    let merit = cost + mu * l1_sum(&ws.d_trial);
-                    let armijo_ok = merit <= merit0 + c * alpha * slope.min(0.0);
-                    let roundoff_ok =
-                        alpha == 1.0 && merit <= merit0 + MERIT_ROUNDOFF * merit0.abs();
-                    if armijo_ok || roundoff_ok {
-                        accepted = Some(cost);
-                        break;
-                    }
-                }
-                (Err(_), Some(_)) => {}
-            }
-            alpha *= contraction;
-        }
-        let Some(cost) = accepted else {
-            return Ok(IterationOutcome::Stopped(Status::LineSearchFailed {
-                iteration: k,
-            }));
-        };
-        let du_norm =
-            ws.u.iter()
-                .zip(&ws.u_trial)
-                .map(|(a, b)| (b - a).norm_squared())
-                .sum::<f64>()
-                .sqrt();
-        std::mem::swap(&mut ws.x, &mut ws.x_trial);
-        std::mem::swap(&mut ws.u, &mut ws.u_trial);
-        std::mem::swap(&mut ws.lq.d, &mut ws.d_trial);
-        times.line_search_ms = ms(t_ls);
-
-        let defect_sum = l1_sum(&ws.lq.d);
-        let rel = if cost != 0.0 {
-            ((cost - st.cost) / cost).abs()
-        } else {
-            (cost - st.cost).abs()
-        };
-        // A small cost change after a step cut by the line search is a stall, not convergence.
-        let done = rel < settings.j_rel_min && defect_sum < settings.d_max && alpha == 1.0;
-        st = RunState {
-            iteration: k,
-            cost,
-            defect_sum,
-            merit_weight: mu,
-        };
-        self.state = Some(st);
-        let record = IterationRecord {
-            iteration: k,
-            cost,
-            defect_sum,
-            merit: cost + mu * defect_sum,
-            merit_weight: mu,
-            du_norm,
-            step: alpha,
-            line_search_trials: trials,
-            regularised_stages: self.ws.sol.regularised,
-            times,
-            time_ms: ms(t_start),
-        };
-        log::debug!("iteration {k}: cost {cost:.6e}, defects {defect_sum:.3e}, step {alpha}");
-        Ok(if done {
-            IterationOutcome::Converged(record)
-        } else {
-            IterationOutcome::Continue(record)
-        })
+        Ok(outcome)
     }
 }
 
@@ -987,6 +818,34 @@ pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: us
     None
 }
 
+/// Runs `serial` on this thread while the pool's other threads spin, so that they take the next
+/// parallel region's work at once: on this project's 2-core VM a pool thread that had gone to sleep
+/// during a serial phase took 25-160 us to start on the next region (median, after 0.02-1 ms of
+/// serial work; 0.4-0.7 us when kept spinning), against regions of a few hundred microseconds. For the
+/// serial phases of an iteration, which runs inside the pool (the other threads have nothing else to
+/// do then); without a pool it is just `serial()`.
+fn with_pool_awake<R: Send>(
+    pool: Option<&rayon::ThreadPool>,
+    serial: impl FnOnce() -> R + Send,
+) -> R {
+    let Some(pool) = pool else {
+        return serial();
+    };
+    let done = std::sync::atomic::AtomicBool::new(false);
+    pool.in_place_scope(|s| {
+        for _ in 1..pool.current_num_threads() {
+            s.spawn(|_| {
+                while !done.load(std::sync::atomic::Ordering::Acquire) {
+                    std::hint::spin_loop();
+                }
+            });
+        }
+        let r = serial();
+        done.store(true, std::sync::atomic::Ordering::Release);
+        r
+    })
+}
+
 /// The solver's thread pool: `None` for one thread (all work on the caller's thread).
 pub(crate) fn build_pool(threads: usize) -> Result<Option<rayon::ThreadPool>, SolverError> {
     if threads <= 1 {
@@ -998,6 +857,206 @@ pub(crate) fn build_pool(threads: usize) -> Result<Option<rayon::ThreadPool>, So
         .build()
         .map(Some)
         .map_err(|e| SolverError::ThreadPool(e.to_string()))
+}
+
+/// One iteration of Algorithm 1 from the run state `st`: the body of [`Solver::iterate`], which runs
+/// it inside the pool when there is one. Returns the outcome and, once a step was taken, the new
+/// run state.
+fn iteration<D, C, const NX: usize, const NU: usize>(
+    pool: Option<&rayon::ThreadPool>,
+    problem: &Problem<D, C, NX, NU>,
+    settings: &Settings,
+    partition: &Partition,
+    ws: &mut Workspace<NX, NU>,
+    mut st: RunState,
+) -> Result<(IterationOutcome, Option<RunState>), SolverError>
+where
+    D: DiscreteDynamics<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    let k = st.iteration + 1;
+    let t_start = Instant::now();
+    let mut times = PhaseTimes::default();
+    let n = problem.stages;
+    match settings.overlap_backward {
+        true => {
+            let t = Instant::now();
+            linearise_and_sweep(
+                pool,
+                problem,
+                &ws.x,
+                &ws.u,
+                &mut ws.lq,
+                &mut ws.sol,
+                0..n,
+                k,
+            )?;
+            times.overlapped_ms = ms(t);
+        }
+        false => {
+            approximate(pool, problem, &ws.x, &ws.u, &mut ws.lq, k, &mut times)?;
+            let t = Instant::now();
+            with_pool_awake(pool, || backward_sweep(&ws.lq, &mut ws.sol)).map_err(|e| {
+                SolverError::NonFiniteCost {
+                    iteration: k,
+                    stage: e.stage,
+                }
+            })?;
+            times.backward_ms = ms(t);
+        }
+    }
+
+    let t = Instant::now();
+    let slope = with_pool_awake(pool, || {
+        forward_sweep(&ws.lq, &mut ws.sol);
+        if let MeritWeight::Auto = settings.merit_weight {
+            let lambda_max = (0..n)
+                .map(|i| {
+                    // lambda = s + S dx, with S read in place (`S * dx` would copy it first).
+                    let mut lambda = ws.sol.value_grad[i + 1];
+                    let (s, dx) = (&ws.sol.value_hess[i + 1], &ws.sol.dx[i + 1]);
+                    crate::kernels::mul_vec(s, dx, &mut lambda, crate::kernels::Accum::Add);
+                    lambda.amax()
+                })
+                .fold(0.0, f64::max);
+            st.merit_weight = st.merit_weight.max(2.0 * lambda_max);
+        }
+        // Directional derivative of the merit along the LQ step (the linearised defects vanish
+        // at alpha=1).
+        let mut slope = ws.lq.terminal.q_x.dot(&ws.sol.dx[n]) - st.merit_weight * st.defect_sum;
+        for i in 0..n {
+            slope += ws.lq.stage[i].q_x.dot(&ws.sol.dx[i]) + ws.lq.stage[i].q_u.dot(&ws.sol.du[i]);
+        }
+        slope
+    });
+    let mu = st.merit_weight;
+    times.forward_ms = ms(t);
+
+    // Globalisation: rollouts of the shooting intervals from the updated starts.
+    let t_ls = Instant::now();
+    let merit0 = st.cost + mu * st.defect_sum;
+    let (contraction, max_trials, armijo) = match settings.line_search {
+        LineSearch::FullStep => (1.0, 1, None),
+        LineSearch::Backtracking {
+            contraction,
+            max_trials,
+            armijo,
+        } => (contraction, max_trials, Some(armijo)),
+    };
+    let mut alpha = 1.0;
+    let mut accepted = None;
+    let mut trials = 0;
+    for _ in 0..max_trials {
+        trials += 1;
+        let t = Instant::now();
+        for i in 0..=n {
+            ws.x_trial[i] = ws.x[i] + ws.sol.dx[i] * alpha;
+        }
+        for i in 0..n {
+            ws.u_trial[i] = ws.u[i] + ws.sol.du[i] * alpha;
+        }
+        let policy = Policy {
+            x_ref: &ws.x,
+            u_ref: &ws.u,
+            ff: &ws.sol.ff,
+            alpha,
+            gain: &ws.sol.gain,
+        };
+        let blown = rollout(
+            pool,
+            partition,
+            &problem.dynamics,
+            settings.variant.closed_loop.then_some(&policy),
+            &mut ws.x_trial,
+            &mut ws.u_trial,
+            &mut ws.d_trial,
+            0..partition.intervals(),
+        );
+        times.rollout_ms += ms(t);
+        let outcome = match blown {
+            Some(stage) => Err(stage),
+            None => evaluate_cost(
+                pool,
+                &problem.cost,
+                &ws.x_trial,
+                &ws.u_trial,
+                &mut ws.stage_cost,
+            ),
+        };
+        match (outcome, armijo) {
+            (Err(stage), None) => {
+                let diverged = Status::Diverged {
+                    iteration: k,
+                    stage,
+                };
+                return Ok((IterationOutcome::Stopped(diverged), None));
+            }
+            (Ok(cost), None) => {
+                accepted = Some(cost);
+                break;
+            }
+            (Ok(cost), Some(c)) => {
+                let merit = cost + mu * l1_sum(&ws.d_trial);
+                let armijo_ok = merit <= merit0 + c * alpha * slope.min(0.0);
+                let roundoff_ok = alpha == 1.0 && merit <= merit0 + MERIT_ROUNDOFF * merit0.abs();
+                if armijo_ok || roundoff_ok {
+                    accepted = Some(cost);
+                    break;
+                }
+            }
+            (Err(_), Some(_)) => {}
+        }
+        alpha *= contraction;
+    }
+    let Some(cost) = accepted else {
+        let failed = Status::LineSearchFailed { iteration: k };
+        return Ok((IterationOutcome::Stopped(failed), None));
+    };
+    let du_norm =
+        ws.u.iter()
+            .zip(&ws.u_trial)
+            .map(|(a, b)| (b - a).norm_squared())
+            .sum::<f64>()
+            .sqrt();
+    std::mem::swap(&mut ws.x, &mut ws.x_trial);
+    std::mem::swap(&mut ws.u, &mut ws.u_trial);
+    std::mem::swap(&mut ws.lq.d, &mut ws.d_trial);
+    times.line_search_ms = ms(t_ls);
+
+    let defect_sum = l1_sum(&ws.lq.d);
+    let rel = if cost != 0.0 {
+        ((cost - st.cost) / cost).abs()
+    } else {
+        (cost - st.cost).abs()
+    };
+    // A small cost change after a step cut by the line search is a stall, not convergence.
+    let done = rel < settings.j_rel_min && defect_sum < settings.d_max && alpha == 1.0;
+    st = RunState {
+        iteration: k,
+        cost,
+        defect_sum,
+        merit_weight: mu,
+    };
+    let record = IterationRecord {
+        iteration: k,
+        cost,
+        defect_sum,
+        merit: cost + mu * defect_sum,
+        merit_weight: mu,
+        du_norm,
+        step: alpha,
+        line_search_trials: trials,
+        regularised_stages: ws.sol.regularised,
+        times,
+        time_ms: ms(t_start),
+    };
+    log::debug!("iteration {k}: cost {cost:.6e}, defects {defect_sum:.3e}, step {alpha}");
+    let outcome = if done {
+        IterationOutcome::Converged(record)
+    } else {
+        IterationOutcome::Continue(record)
+    };
+    Ok((outcome, Some(st)))
 }
 
 /// The LQ data of every stage at (x, u), phase after phase (`Settings::overlap_backward` off):
