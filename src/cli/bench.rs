@@ -419,8 +419,8 @@ fn modes() -> Result<[Mode; 4], Box<dyn std::error::Error>> {
 
 /// Euler sub-steps per 4 ms stage of the cheapest controller model (backward-Euler sensitivities)
 /// with which `gnms paper fig7 --algorithm ilqr-gnms:25 --scheme euler --substeps K` trots for the
-/// 18 s (README, "Performance"): 3 fall within 0.5 s; iLQR diverges at 4 to 6, and the four
-/// algorithms together need 7 (Fig. 7's default).
+/// 18 s (README, "Performance"): with 3 it falls (at 0.5 s in session 3, at 2.7 s in session 4);
+/// iLQR diverges at 4 to 6, and the four algorithms together need 7 (Fig. 7's default).
 const CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS: usize = 4;
 
 fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool) -> CliResult {
