@@ -644,6 +644,7 @@ where
 
     /// One iteration of Algorithm 1 from the current iterate.
     pub fn iterate(&mut self) -> Result<IterationOutcome, SolverError> {
+        let t_start = Instant::now();
         let st = self.state.ok_or(SolverError::NotInitialized)?;
         let Self {
             problem,
@@ -656,12 +657,16 @@ where
         // The whole iteration runs inside the pool: the parallel regions in it start from a pool
         // thread, so the caller blocks and is woken once per iteration, not once per region (on
         // this 2-core VM each wake-up of a blocked thread took 25-150 us).
-        let (outcome, state) = match pool.as_ref() {
+        let (mut outcome, state) = match pool.as_ref() {
             Some(p) => p.install(|| iteration(Some(p), problem, settings, partition, ws, st))?,
             None => iteration(None, problem, settings, partition, ws, st)?,
         };
         if let Some(state) = state {
             self.state = Some(state);
+        }
+        // The iteration's time includes entering and leaving the pool.
+        if let IterationOutcome::Continue(r) | IterationOutcome::Converged(r) = &mut outcome {
+            r.time_ms = ms(t_start);
         }
         Ok(outcome)
     }
@@ -875,7 +880,6 @@ where
     C: Cost<NX, NU>,
 {
     let k = st.iteration + 1;
-    let t_start = Instant::now();
     let mut times = PhaseTimes::default();
     let n = problem.stages;
     match settings.overlap_backward {
@@ -1048,7 +1052,8 @@ where
         line_search_trials: trials,
         regularised_stages: ws.sol.regularised,
         times,
-        time_ms: ms(t_start),
+        // Set by `Solver::iterate`, which also counts entering and leaving the pool.
+        time_ms: 0.0,
     };
     log::debug!("iteration {k}: cost {cost:.6e}, defects {defect_sum:.3e}, step {alpha}");
     let outcome = if done {
