@@ -836,18 +836,25 @@ fn with_pool_awake<R: Send>(
     let Some(pool) = pool else {
         return serial();
     };
-    let done = std::sync::atomic::AtomicBool::new(false);
+    use std::sync::atomic::{AtomicBool, Ordering};
+    /// Ends the spinning when dropped, also when `serial` panics (the scope waits for its tasks).
+    struct Release<'a>(&'a AtomicBool);
+    impl Drop for Release<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Release);
+        }
+    }
+    let done = AtomicBool::new(false);
     pool.in_place_scope(|s| {
         for _ in 1..pool.current_num_threads() {
             s.spawn(|_| {
-                while !done.load(std::sync::atomic::Ordering::Acquire) {
+                while !done.load(Ordering::Acquire) {
                     std::hint::spin_loop();
                 }
             });
         }
-        let r = serial();
-        done.store(true, std::sync::atomic::Ordering::Release);
-        r
+        let _release = Release(&done);
+        serial()
     })
 }
 
@@ -1765,6 +1772,17 @@ mod tests {
                 "N = {stages}, 2 threads in phases"
             );
         }
+    }
+
+    #[test]
+    fn a_panic_in_a_serial_phase_reaches_the_caller_instead_of_hanging() {
+        let pool = build_pool(2).unwrap().unwrap();
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            pool.install(|| with_pool_awake(Some(&pool), || panic!("serial phase")))
+        }));
+        assert!(caught.is_err());
+        // The pool still runs work afterwards.
+        assert_eq!(pool.install(|| with_pool_awake(Some(&pool), || 7)), 7);
     }
 
     #[test]
