@@ -586,9 +586,10 @@ impl GenericModel for Robot {
     fn nu(&self) -> usize {
         self.actuated.len()
     }
-    /// x = (q, v) with q' = v, or for a floating base q' = G(q) v.
+    /// x = (q, v) with q' = v, or for a floating base q' = G(q) v: the rows above the velocity rows
+    /// (those of the deferred solve).
     fn positions(&self) -> usize {
-        self.base_states() + self.model.n_joints()
+        self.nx() - self.model.nv()
     }
     /// Allocates a workspace per call (the trait is generic over the scalar, so none can be kept);
     /// hot `f64` loops use [`Robot::eval_with`]. A dimension mismatch (a caller bug) is logged and
@@ -623,10 +624,9 @@ impl GenericModel for Robot {
     }
     /// The mass-matrix solves of [`Robot::eval_jacobians_with`], at the velocity rows.
     fn deferred_solve(&self) -> Option<crate::DeferredSolve> {
-        let nv = self.model.nv();
         Some(crate::DeferredSolve {
-            n: nv,
-            row: self.nx() - nv,
+            n: self.model.nv(),
+            row: self.positions(),
         })
     }
     /// [`Robot::eval_jacobian_rhs_with`], with the factor packed as [`crate::DeferredSolve`] says.
