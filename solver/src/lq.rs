@@ -240,14 +240,27 @@ pub fn forward_sweep<const NX: usize, const NU: usize>(
     sol: &mut LqSolution<NX, NU>,
 ) {
     sol.dx[0].fill(0.0);
-    // The kernels' products read the matrices in place (`p.a[n] * dx` would copy A_n first).
     for n in 0..p.stages() {
-        let mut du = sol.ff[n];
-        mul_vec(&sol.gain[n], &sol.dx[n], &mut du, Accum::Add);
-        let mut next = p.d[n];
-        mul_vec(&p.a[n], &sol.dx[n], &mut next, Accum::Add);
-        mul_vec(&p.b[n], &du, &mut next, Accum::Add);
+        let (du, next) = forward_stage(p, &sol.ff[n], &sol.gain[n], n, &sol.dx[n]);
         sol.dx[n + 1] = next;
         sol.du[n] = du;
     }
+}
+
+/// Stage n of [`forward_sweep`]: du_n = l_n + L_n dx_n and dx_{n+1} = A_n dx_n + B_n du_n + d_n.
+#[inline]
+pub(crate) fn forward_stage<const NX: usize, const NU: usize>(
+    p: &LqProblem<NX, NU>,
+    ff: &SVector<f64, NU>,
+    gain: &SMatrix<f64, NU, NX>,
+    n: usize,
+    dx: &SVector<f64, NX>,
+) -> (SVector<f64, NU>, SVector<f64, NX>) {
+    // The kernels' products read the matrices in place (`p.a[n] * dx` would copy A_n first).
+    let mut du = *ff;
+    mul_vec(gain, dx, &mut du, Accum::Add);
+    let mut next = p.d[n];
+    mul_vec(&p.a[n], dx, &mut next, Accum::Add);
+    mul_vec(&p.b[n], &du, &mut next, Accum::Add);
+    (du, next)
 }

@@ -17,10 +17,10 @@
 use crate::cost::{Cost, StageHessian, StageQuadratic};
 use crate::dynamics::DiscreteDynamics;
 use crate::error::SolverError;
-use crate::kernels::StageWork;
+use crate::kernels::{Accum, StageWork};
 use crate::lq::{
-    backward_sweep, backward_terminal, forward_sweep, sweep_stage, LqProblem, LqSolution,
-    StageHessians, StageModels,
+    backward_sweep, backward_terminal, forward_stage, forward_sweep, sweep_stage, LqProblem,
+    LqSolution, StageHessians, StageModels,
 };
 use crate::variant::{Partition, Variant};
 use nalgebra::{SMatrix, SVector};
@@ -93,8 +93,10 @@ pub struct Settings {
     /// Linearise and sweep in blocks of 4 stages from the end (`linearise_and_sweep`): with more
     /// than one thread the Riccati sweep of each block runs while the other threads linearise the
     /// blocks before it (the sweep is serial, so otherwise they idle through it); on one thread each
-    /// block is swept while its models are still in cache. Same arithmetic, same results; off, the
-    /// phases run one after the other over the whole horizon and are timed separately.
+    /// block is swept while its models are still in cache. With more than one thread the forward
+    /// sweep also overlaps the first trial's rollouts (`trial_step`). Same arithmetic, same
+    /// results; off, the phases run one after the other over the whole horizon and are timed
+    /// separately.
     #[serde(default = "default_overlap")]
     pub overlap_backward: bool,
 }
@@ -201,8 +203,11 @@ pub struct PhaseTimes {
     /// Gauss-Newton quadratic models of the cost.
     pub quadratisation_ms: f64,
     pub backward_ms: f64,
+    /// The linear forward sweep; 0 when it runs inside the first trial's rollout
+    /// ([`Settings::overlap_backward`] with more than one thread), whose time then includes it.
     pub forward_ms: f64,
-    /// Nonlinear rollouts of the shooting intervals (all trials), part of the line search.
+    /// Nonlinear rollouts of the shooting intervals with their stage costs (all trials), part of
+    /// the line search.
     pub rollout_ms: f64,
     /// The whole globalisation: trial rollouts, cost and merit evaluation.
     pub line_search_ms: f64,
@@ -332,6 +337,8 @@ struct Workspace<const NX: usize, const NU: usize> {
     u_trial: Vec<SVector<f64, NU>>,
     d_trial: Vec<SVector<f64, NX>>,
     stage_cost: Vec<f64>,
+    /// The stages' terms q_x'dx + q_u'du of the merit's slope along the LQ step.
+    stage_slope: Vec<f64>,
     lq: LqProblem<NX, NU>,
     sol: LqSolution<NX, NU>,
 }
@@ -415,6 +422,7 @@ where
             u_trial: vec![SVector::zeros(); n],
             d_trial: vec![SVector::zeros(); n],
             stage_cost: vec![0.0; n],
+            stage_slope: vec![0.0; n],
             lq: LqProblem::zeros_with(n, problem.cost.constant_hessian()),
             sol: LqSolution::zeros(n),
         };
@@ -474,6 +482,7 @@ where
             + bytes(&ws.u_trial)
             + bytes(&ws.d_trial)
             + bytes(&ws.stage_cost)
+            + bytes(&ws.stage_slope)
             + bytes(&lq.a)
             + bytes(&lq.b)
             + bytes(&lq.d)
@@ -719,6 +728,15 @@ pub(crate) fn evaluate_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
         *c = cost.stage(i, &x[i], &u[i]);
         None::<usize>
     });
+    total_cost(cost, &x[slots.len()], slots)
+}
+
+/// Phi(x_N) + the stage costs in `slots`, summed in stage order; Err(stage) if one is not finite.
+fn total_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
+    cost: &C,
+    x_n: &SVector<f64, NX>,
+    slots: &[f64],
+) -> Result<f64, usize> {
     let n = slots.len();
     let mut total = 0.0;
     for (i, c) in slots.iter().enumerate() {
@@ -727,7 +745,7 @@ pub(crate) fn evaluate_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
         }
         total += c;
     }
-    let terminal = cost.terminal(&x[n]);
+    let terminal = cost.terminal(x_n);
     if !terminal.is_finite() {
         return Err(n);
     }
@@ -756,42 +774,14 @@ pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: us
     d: &mut [SVector<f64, NX>],
     intervals: std::ops::Range<usize>,
 ) -> Option<usize> {
-    let n = p.stages();
     let (i0, i1) = (intervals.start, intervals.end.min(p.intervals()));
     if i0 >= i1 {
         return None;
     }
-    // One interval: x, u, d are the interval's slices, `s` its first stage. The end state goes to d[last].
     let run = |xs: &mut [SVector<f64, NX>],
                us: &mut [SVector<f64, NU>],
                ds: &mut [SVector<f64, NX>],
-               s: usize| {
-        let len = xs.len();
-        for j in 0..len {
-            if !all_finite(&xs[j]) || !all_finite(&us[j]) {
-                return Some(s + j);
-            }
-            let next = dynamics.step(s + j, &xs[j], &us[j]);
-            if j + 1 < len {
-                xs[j + 1] = next;
-                ds[j].fill(0.0);
-                if let Some(pl) = policy {
-                    let g = s + j + 1;
-                    // The gain read in place (`pl.gain[g] * e` would copy it first).
-                    let mut u = pl.u_ref[g] + pl.ff[g] * pl.alpha;
-                    let e = next - pl.x_ref[g];
-                    crate::kernels::mul_vec(&pl.gain[g], &e, &mut u, crate::kernels::Accum::Add);
-                    us[j + 1] = u;
-                }
-            } else {
-                if !all_finite(&next) {
-                    return Some(s + j + 1);
-                }
-                ds[j] = next;
-            }
-        }
-        None
-    };
+               s: usize| roll_out_interval(dynamics, policy, xs, us, ds, s);
     // Stages [s0, s1) of the range; the short intervals end at `split`, the long ones follow.
     let (s0, s1) = (p.start(i0), p.start(i1));
     let split = (p.short_count() * p.short_len()).clamp(s0, s1);
@@ -809,18 +799,326 @@ pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: us
     if blown.is_some() {
         return blown;
     }
-    // Interval ends, sequentially: defects against the next start, and x_N from the last interval.
-    for i in i0 + 1..=i1 {
+    close_intervals(p, x, d, i0..i1);
+    None
+}
+
+/// After the rollout of `intervals`, sequentially: the defects at their ends against the next
+/// interval's start, and x_N from the last interval.
+fn close_intervals<const NX: usize>(
+    p: &Partition,
+    x: &mut [SVector<f64, NX>],
+    d: &mut [SVector<f64, NX>],
+    intervals: std::ops::Range<usize>,
+) {
+    let n = p.stages();
+    for i in intervals.start + 1..=intervals.end {
         if i < p.intervals() {
             let e = p.start(i);
             d[e - 1] -= x[e];
         }
     }
-    if i1 == p.intervals() {
+    if intervals.end == p.intervals() {
         x[n] = d[n - 1];
         d[n - 1].fill(0.0);
     }
+}
+
+/// Rolls out one shooting interval whose slices of (x, u, d) are `xs`, `us`, `ds`, `s` its first
+/// stage, as [`rollout`] describes; the first stage whose state or control is not finite, if any.
+fn roll_out_interval<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
+    dynamics: &D,
+    policy: Option<&Policy<'_, NX, NU>>,
+    xs: &mut [SVector<f64, NX>],
+    us: &mut [SVector<f64, NU>],
+    ds: &mut [SVector<f64, NX>],
+    s: usize,
+) -> Option<usize> {
+    let len = xs.len();
+    for j in 0..len {
+        if !all_finite(&xs[j]) || !all_finite(&us[j]) {
+            return Some(s + j);
+        }
+        let next = dynamics.step(s + j, &xs[j], &us[j]);
+        if j + 1 < len {
+            xs[j + 1] = next;
+            ds[j].fill(0.0);
+            if let Some(pl) = policy {
+                let g = s + j + 1;
+                // The gain read in place (`pl.gain[g] * e` would copy it first).
+                let mut u = pl.u_ref[g] + pl.ff[g] * pl.alpha;
+                let e = next - pl.x_ref[g];
+                crate::kernels::mul_vec(&pl.gain[g], &e, &mut u, crate::kernels::Accum::Add);
+                us[j + 1] = u;
+            }
+        } else {
+            if !all_finite(&next) {
+                return Some(s + j + 1);
+            }
+            ds[j] = next;
+        }
+    }
     None
+}
+
+/// One shooting interval of a trial step: its slices of the trial iterate and of the per-stage
+/// slots, written by the thread that rolls it out.
+struct TrialInterval<'a, const NX: usize, const NU: usize> {
+    index: usize,
+    start: usize,
+    x: &'a mut [SVector<f64, NX>],
+    u: &'a mut [SVector<f64, NU>],
+    d: &'a mut [SVector<f64, NX>],
+    cost: &'a mut [f64],
+    slope: &'a mut [f64],
+}
+
+/// The forward sweep's dx_n, du_n of one interval's stages.
+type SweptInterval<'a, const NX: usize, const NU: usize> =
+    (&'a [SVector<f64, NX>], &'a [SVector<f64, NU>]);
+
+/// What a trial step found: the first stage whose rollout or cost is not finite, or the cost of
+/// the trial iterate; and, from the first trial (`stats`), max_n |lambda_n|_inf over n = 1..N for
+/// the automatic merit weight (0 without it) and the terminal cost's term q_x'dx_N of the
+/// directional derivative along the LQ step (the stages' terms are in `Workspace::stage_slope`).
+struct TrialOutcome {
+    cost: Result<f64, usize>,
+    lambda_max: f64,
+    terminal_slope: f64,
+}
+
+/// The rollout of the trial iterate (x + alpha dx, u + alpha du) of every shooting interval, with
+/// its stage costs, one task per interval; with `sweep`, the forward sweep first (eqs. 14-15), and,
+/// in the pool, overlapped with the rollouts: this thread sweeps while the others roll out each
+/// interval as soon as the sweep has passed it (an interval needs only its own stages' dx, du), and
+/// then joins them. On this project's 2-core machine the sweep (about 1 us per HyQ stage, serial)
+/// took about a third of the rollout phase that followed it.
+///
+/// Every stage does the arithmetic of [`forward_sweep`], [`rollout`] and [`evaluate_cost`] in the
+/// same order, so the results are theirs bit for bit, whatever the scheduling. With `stats` each
+/// task also evaluates, before its rollout, its stages' terms of the cost slope q_x'dx + q_u'du
+/// (into `slope`, summed in stage order afterwards) and, with `auto_merit`, of lambda_max.
+#[allow(clippy::too_many_arguments)]
+fn trial_step<D, C, const NX: usize, const NU: usize>(
+    pool: Option<&rayon::ThreadPool>,
+    problem: &Problem<D, C, NX, NU>,
+    p: &Partition,
+    closed_loop: bool,
+    ws: &mut Workspace<NX, NU>,
+    alpha: f64,
+    sweep: bool,
+    stats: bool,
+    auto_merit: bool,
+) -> TrialOutcome
+where
+    D: DiscreteDynamics<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    let n = p.stages();
+    let m = p.intervals();
+    let Workspace {
+        x,
+        u,
+        x_trial,
+        u_trial,
+        d_trial,
+        stage_cost,
+        stage_slope,
+        lq,
+        sol,
+    } = ws;
+    let LqSolution {
+        ff,
+        gain,
+        value_hess,
+        value_grad,
+        dx,
+        du,
+        ..
+    } = sol;
+    let (x, u, lq) = (&x[..], &u[..], &*lq);
+    let (ff, gain, value_hess, value_grad) = (&ff[..], &gain[..], &value_hess[..], &value_grad[..]);
+    let (dynamics, cost) = (&problem.dynamics, &problem.cost);
+    let policy = Policy {
+        x_ref: x,
+        u_ref: u,
+        ff,
+        alpha,
+        gain,
+    };
+    let policy = closed_loop.then_some(&policy);
+
+    // The intervals' slices, first interval first.
+    let mut tasks = Vec::with_capacity(m);
+    {
+        let (mut xs, mut us, mut ds) = (&mut x_trial[..n], &mut u_trial[..], &mut d_trial[..]);
+        let (mut cs, mut ss) = (&mut stage_cost[..], &mut stage_slope[..]);
+        for index in 0..m {
+            let (start, len) = (p.start(index), p.start(index + 1) - p.start(index));
+            let (x1, x2) = std::mem::take(&mut xs).split_at_mut(len);
+            let (u1, u2) = std::mem::take(&mut us).split_at_mut(len);
+            let (d1, d2) = std::mem::take(&mut ds).split_at_mut(len);
+            let (c1, c2) = std::mem::take(&mut cs).split_at_mut(len);
+            let (s1, s2) = std::mem::take(&mut ss).split_at_mut(len);
+            tasks.push(TrialInterval {
+                index,
+                start,
+                x: x1,
+                u: u1,
+                d: d1,
+                cost: c1,
+                slope: s1,
+            });
+            (xs, us, ds, cs, ss) = (x2, u2, d2, c2, s2);
+        }
+    }
+    // The sweep's output per interval, published as the sweep passes it.
+    let swept: Vec<std::sync::OnceLock<SweptInterval<'_, NX, NU>>> =
+        (0..m).map(|_| std::sync::OnceLock::new()).collect();
+    let (dx, dx_end) = dx.split_at_mut(n);
+    let dx_end = &mut dx_end[0];
+    let mut chunks = Vec::with_capacity(m);
+    {
+        let (mut dxs, mut dus) = (&mut dx[..], &mut du[..]);
+        for i in 0..m {
+            let len = p.start(i + 1) - p.start(i);
+            let (a1, a2) = std::mem::take(&mut dxs).split_at_mut(len);
+            let (b1, b2) = std::mem::take(&mut dus).split_at_mut(len);
+            chunks.push((a1, b1));
+            (dxs, dus) = (a2, b2);
+        }
+    }
+    if !sweep {
+        for (i, (dxs, dus)) in chunks.drain(..).enumerate() {
+            let slice: SweptInterval<'_, NX, NU> = (dxs, dus);
+            let _ = swept[i].set(slice);
+        }
+    }
+    let forward = || {
+        // dx_0 = 0, as in `forward_sweep`.
+        let mut dx_n = SVector::<f64, NX>::zeros();
+        for (i, (dxs, dus)) in chunks.into_iter().enumerate() {
+            let s = p.start(i);
+            for (j, (dx, du)) in dxs.iter_mut().zip(dus.iter_mut()).enumerate() {
+                *dx = dx_n;
+                (*du, dx_n) = forward_stage(lq, &ff[s + j], &gain[s + j], s + j, &dx_n);
+            }
+            let slice: SweptInterval<'_, NX, NU> = (dxs, dus);
+            // Only fails if already set, which nothing else does.
+            let _ = swept[i].set(slice);
+        }
+        dx_n
+    };
+    let run = |t: TrialInterval<'_, NX, NU>, (dxs, dus): SweptInterval<'_, NX, NU>| {
+        let s = t.start;
+        let mut lambda_max = 0.0_f64;
+        if stats {
+            for (j, slope) in t.slope.iter_mut().enumerate() {
+                let i = s + j;
+                *slope = lq.stage[i].q_x.dot(&dxs[j]) + lq.stage[i].q_u.dot(&dus[j]);
+                if auto_merit && i > 0 {
+                    // lambda = s + S dx, with S read in place (`S * dx` would copy it first).
+                    let mut lambda = value_grad[i];
+                    crate::kernels::mul_vec(&value_hess[i], &dxs[j], &mut lambda, Accum::Add);
+                    lambda_max = lambda_max.max(lambda.amax());
+                }
+            }
+        }
+        t.x[0] = x[s] + dxs[0] * alpha;
+        for (j, ut) in t.u.iter_mut().enumerate() {
+            if j == 0 || !closed_loop {
+                *ut = u[s + j] + dus[j] * alpha;
+            }
+        }
+        let blown = roll_out_interval(dynamics, policy, t.x, t.u, t.d, s);
+        if blown.is_none() {
+            for (j, c) in t.cost.iter_mut().enumerate() {
+                *c = cost.stage(s + j, &t.x[j], &t.u[j]);
+            }
+        }
+        (blown, lambda_max)
+    };
+    let merge = |(b1, l1): (Option<usize>, f64), (b2, l2): (Option<usize>, f64)| {
+        let blown = match (b1, b2) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        };
+        (blown, l1.max(l2))
+    };
+
+    let (blown, mut lambda_max) = match pool {
+        None => {
+            if sweep {
+                *dx_end = forward();
+            }
+            tasks.into_iter().fold((None, 0.0), |acc, t| {
+                let slice = *swept[t.index].get().expect("published above");
+                merge(acc, run(t, slice))
+            })
+        }
+        Some(pool) => {
+            use std::sync::atomic::{AtomicBool, Ordering};
+            let abandoned = AtomicBool::new(false);
+            let queue = std::sync::Mutex::new(tasks.into_iter());
+            let found = std::sync::Mutex::new((None, 0.0));
+            // Claims intervals in order, waits (spinning) until the sweep has passed each one, rolls
+            // it out.
+            let work = || loop {
+                let Some(t) = locked(&queue).next() else {
+                    return;
+                };
+                let slice = loop {
+                    if let Some(slice) = swept[t.index].get() {
+                        break *slice;
+                    }
+                    if abandoned.load(Ordering::Acquire) {
+                        return;
+                    }
+                    std::hint::spin_loop();
+                };
+                let r = run(t, slice);
+                let mut f = locked(&found);
+                *f = merge(*f, r);
+            };
+            pool.in_place_scope(|scope| {
+                for _ in 1..pool.current_num_threads() {
+                    scope.spawn(|_| work());
+                }
+                if sweep {
+                    let _release = Release(&abandoned);
+                    *dx_end = forward();
+                }
+                work();
+            });
+            found.into_inner().unwrap_or_else(|e| e.into_inner())
+        }
+    };
+    let mut terminal_slope = 0.0;
+    if stats {
+        if auto_merit {
+            let mut lambda = value_grad[n];
+            crate::kernels::mul_vec(&value_hess[n], dx_end, &mut lambda, Accum::Add);
+            lambda_max = lambda_max.max(lambda.amax());
+        }
+        terminal_slope = lq.terminal.q_x.dot(dx_end);
+    }
+    let cost = match blown {
+        Some(stage) => Err(stage),
+        None => {
+            close_intervals(p, x_trial, d_trial, 0..m);
+            total_cost(cost, &x_trial[n], stage_cost)
+        }
+    };
+    TrialOutcome {
+        cost,
+        lambda_max,
+        terminal_slope,
+    }
+}
+
+/// The guard of a mutex, also when another thread panicked holding it.
+fn locked<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Runs `serial` on this thread while the pool's other threads spin, so that they take the next
@@ -837,13 +1135,6 @@ fn with_pool_awake<R: Send>(
         return serial();
     };
     use std::sync::atomic::{AtomicBool, Ordering};
-    /// Ends the spinning when dropped, also when `serial` panics (the scope waits for its tasks).
-    struct Release<'a>(&'a AtomicBool);
-    impl Drop for Release<'_> {
-        fn drop(&mut self) {
-            self.0.store(true, Ordering::Release);
-        }
-    }
     let done = AtomicBool::new(false);
     pool.in_place_scope(|s| {
         for _ in 1..pool.current_num_threads() {
@@ -856,6 +1147,16 @@ fn with_pool_awake<R: Send>(
         let _release = Release(&done);
         serial()
     })
+}
+
+/// Sets its flag when dropped: what ends the waiting of spinning threads, also when the thread
+/// they wait for panics (a scope waits for its tasks, which would otherwise spin forever).
+struct Release<'a>(&'a std::sync::atomic::AtomicBool);
+
+impl Drop for Release<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Release);
+    }
 }
 
 /// The solver's thread pool: `None` for one thread (all work on the caller's thread).
@@ -917,35 +1218,17 @@ where
         }
     }
 
-    let t = Instant::now();
-    let slope = with_pool_awake(pool, || {
-        forward_sweep(&ws.lq, &mut ws.sol);
-        if let MeritWeight::Auto = settings.merit_weight {
-            let lambda_max = (0..n)
-                .map(|i| {
-                    // lambda = s + S dx, with S read in place (`S * dx` would copy it first).
-                    let mut lambda = ws.sol.value_grad[i + 1];
-                    let (s, dx) = (&ws.sol.value_hess[i + 1], &ws.sol.dx[i + 1]);
-                    crate::kernels::mul_vec(s, dx, &mut lambda, crate::kernels::Accum::Add);
-                    lambda.amax()
-                })
-                .fold(0.0, f64::max);
-            st.merit_weight = st.merit_weight.max(2.0 * lambda_max);
-        }
-        // Directional derivative of the merit along the LQ step (the linearised defects vanish
-        // at alpha=1).
-        let mut slope = ws.lq.terminal.q_x.dot(&ws.sol.dx[n]) - st.merit_weight * st.defect_sum;
-        for i in 0..n {
-            slope += ws.lq.stage[i].q_x.dot(&ws.sol.dx[i]) + ws.lq.stage[i].q_u.dot(&ws.sol.du[i]);
-        }
-        slope
-    });
-    let mu = st.merit_weight;
-    times.forward_ms = ms(t);
+    // With a pool and the phases overlapped, the forward sweep runs inside the first trial step.
+    let fused = settings.overlap_backward && pool.is_some();
+    if !fused {
+        let t = Instant::now();
+        with_pool_awake(pool, || forward_sweep(&ws.lq, &mut ws.sol));
+        times.forward_ms = ms(t);
+    }
 
     // Globalisation: rollouts of the shooting intervals from the updated starts.
     let t_ls = Instant::now();
-    let merit0 = st.cost + mu * st.defect_sum;
+    let auto_merit = matches!(settings.merit_weight, MeritWeight::Auto);
     let (contraction, max_trials, armijo) = match settings.line_search {
         LineSearch::FullStep => (1.0, 1, None),
         LineSearch::Backtracking {
@@ -957,43 +1240,38 @@ where
     let mut alpha = 1.0;
     let mut accepted = None;
     let mut trials = 0;
-    for _ in 0..max_trials {
+    let (mut mu, mut merit0, mut slope) = (0.0, 0.0, 0.0);
+    for trial in 0..max_trials {
         trials += 1;
+        let first = trial == 0;
         let t = Instant::now();
-        for i in 0..=n {
-            ws.x_trial[i] = ws.x[i] + ws.sol.dx[i] * alpha;
-        }
-        for i in 0..n {
-            ws.u_trial[i] = ws.u[i] + ws.sol.du[i] * alpha;
-        }
-        let policy = Policy {
-            x_ref: &ws.x,
-            u_ref: &ws.u,
-            ff: &ws.sol.ff,
-            alpha,
-            gain: &ws.sol.gain,
-        };
-        let blown = rollout(
+        let closed_loop = settings.variant.closed_loop;
+        let out = trial_step(
             pool,
+            problem,
             partition,
-            &problem.dynamics,
-            settings.variant.closed_loop.then_some(&policy),
-            &mut ws.x_trial,
-            &mut ws.u_trial,
-            &mut ws.d_trial,
-            0..partition.intervals(),
+            closed_loop,
+            ws,
+            alpha,
+            fused && first,
+            first,
+            auto_merit,
         );
         times.rollout_ms += ms(t);
-        let outcome = match blown {
-            Some(stage) => Err(stage),
-            None => evaluate_cost(
-                pool,
-                &problem.cost,
-                &ws.x_trial,
-                &ws.u_trial,
-                &mut ws.stage_cost,
-            ),
-        };
+        if first {
+            if auto_merit {
+                st.merit_weight = st.merit_weight.max(2.0 * out.lambda_max);
+            }
+            // Directional derivative of the merit along the LQ step (the linearised defects vanish
+            // at alpha=1).
+            slope = out.terminal_slope - st.merit_weight * st.defect_sum;
+            for term in &ws.stage_slope {
+                slope += term;
+            }
+            mu = st.merit_weight;
+            merit0 = st.cost + mu * st.defect_sum;
+        }
+        let outcome = out.cost;
         match (outcome, armijo) {
             (Err(stage), None) => {
                 let diverged = Status::Diverged {
@@ -1423,9 +1701,16 @@ where
     });
     let ready = std::sync::Condvar::new();
     let lock = || shared.lock().unwrap_or_else(|e| e.into_inner());
-    // Claims, linearises and hands over blocks until the queue is empty.
+    // Set when the sweep has ended (also by a panic), so that the threads that ran out of blocks
+    // spin until then instead of going to sleep: the iteration's next region (the trial step)
+    // starts right after, and a sleeping thread took 25-160 us to join it.
+    let swept_all = std::sync::atomic::AtomicBool::new(false);
+    // Claims, linearises and hands over blocks until the queue is empty, then waits for the sweep.
     let work = || loop {
         let Some((k, mut blk)) = lock().queue.next() else {
+            while !swept_all.load(std::sync::atomic::Ordering::Acquire) {
+                std::hint::spin_loop();
+            }
             return;
         };
         let e = linearise(&mut blk);
@@ -1443,6 +1728,7 @@ where
             }
             // The sweeping thread: next block in sweep order if it is linearised, else a queued block,
             // else wait for the thread that is linearising the next one.
+            let _release = Release(&swept_all);
             let mut next = 0;
             let mut g = lock();
             while next < blocks {
@@ -1605,10 +1891,15 @@ mod tests {
     struct BadSensitivities {
         inner: Integrated<Pendulum>,
         bad: Vec<usize>,
+        /// A stage whose `step` panics (usize::MAX: none), set after the initial rollout.
+        panic_at: std::sync::atomic::AtomicUsize,
     }
 
     impl DiscreteDynamics<2, 1> for BadSensitivities {
         fn step(&self, n: usize, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> SVector<f64, 2> {
+            if n == self.panic_at.load(std::sync::atomic::Ordering::Relaxed) {
+                panic!("step at stage {n}");
+            }
             self.inner.step(n, x, u)
         }
         fn step_with_sensitivities(
@@ -1687,6 +1978,7 @@ mod tests {
             dynamics: BadSensitivities {
                 inner: Integrated::new(Pendulum, IntegratorSettings::rk4(dt)).unwrap(),
                 bad: bad_sens,
+                panic_at: usize::MAX.into(),
             },
             cost: BadModels {
                 inner: cost,
@@ -1716,10 +2008,24 @@ mod tests {
         }
     }
 
-    /// Everything an iteration leaves behind, as bits.
-    fn fingerprint(s: &Solver<BadSensitivities, BadModels, 2, 1>) -> Vec<u64> {
+    /// Everything an iteration leaves behind, as bits: its record's numbers and the iterate, the LQ
+    /// solution and the step.
+    fn fingerprint(r: &IterationRecord, s: &Solver<BadSensitivities, BadModels, 2, 1>) -> Vec<u64> {
         let sol = s.lq_solution();
-        let mut v: Vec<u64> = Vec::new();
+        let mut v: Vec<u64> = [
+            r.cost,
+            r.defect_sum,
+            r.merit,
+            r.merit_weight,
+            r.du_norm,
+            r.step,
+        ]
+        .iter()
+        .map(|e| e.to_bits())
+        .collect();
+        v.push(r.line_search_trials as u64);
+        v.extend(sol.dx.iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
+        v.extend(sol.du.iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
         v.extend(s.x().iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
         v.extend(s.u().iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
         v.extend(sol.gain.iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
@@ -1739,18 +2045,28 @@ mod tests {
     }
 
     #[test]
-    fn overlapped_sweep_gives_the_sequential_phases_bit_for_bit() {
-        // Horizons below one block, at a block multiple, and with a partial first block.
-        for stages in [3, 4, 16, 37, 130] {
+    fn overlapped_sweeps_give_the_sequential_phases_bit_for_bit() {
+        // Horizons below one block, at a block multiple, and with a partial first block; closed-
+        // and open-loop rollouts (the forward sweep overlaps the first trial's rollouts).
+        for (stages, variant) in [3, 4, 16, 37, 130]
+            .into_iter()
+            .flat_map(|n| [(n, Variant::ilqr_gnms(3)), (n, Variant::gnms_m(n.min(5)))])
+        {
             let run = |threads, overlap| {
                 let (p, guess) = swing_up(stages, vec![], vec![]);
-                let mut s = Solver::new(p, settings(threads, overlap)).unwrap();
+                let settings = Settings {
+                    variant,
+                    ..settings(threads, overlap)
+                };
+                let mut s = Solver::new(p, settings).unwrap();
                 s.initialize(&guess).unwrap();
                 let mut prints = Vec::new();
                 for _ in 0..3 {
                     let out = s.iterate().unwrap();
-                    assert!(matches!(out, IterationOutcome::Continue(_)), "{out:?}");
-                    prints.push(fingerprint(&s));
+                    let IterationOutcome::Continue(r) = out else {
+                        panic!("{out:?}");
+                    };
+                    prints.push(fingerprint(&r, &s));
                 }
                 prints
             };
@@ -1786,6 +2102,22 @@ mod tests {
     }
 
     #[test]
+    fn a_panic_in_an_overlapped_rollout_reaches_the_caller_instead_of_hanging() {
+        // In the first interval (rolled out while the sweep runs) and in the last one.
+        for stage in [1, 35] {
+            let (p, guess) = swing_up(37, vec![], vec![]);
+            let mut s = Solver::new(p, settings(2, true)).unwrap();
+            s.initialize(&guess).unwrap();
+            s.problem
+                .dynamics
+                .panic_at
+                .store(stage, std::sync::atomic::Ordering::Relaxed);
+            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.iterate()));
+            assert!(caught.is_err(), "stage {stage}");
+        }
+    }
+
+    #[test]
     fn a_shared_hessian_gives_the_per_stage_solve_bit_for_bit() {
         for stages in [3, 37, 130] {
             let run = |threads, overlap, shared| {
@@ -1795,9 +2127,9 @@ mod tests {
                 assert_eq!(matches!(s.ws.lq.hessian, StageHessians::Shared(_)), shared);
                 s.initialize(&guess).unwrap();
                 (0..3)
-                    .map(|_| {
-                        s.iterate().unwrap();
-                        fingerprint(&s)
+                    .map(|_| match s.iterate().unwrap() {
+                        IterationOutcome::Continue(r) => fingerprint(&r, &s),
+                        out => panic!("{out:?}"),
                     })
                     .collect::<Vec<_>>()
             };
