@@ -1092,5 +1092,8 @@ pub const fn stage_flops(nx: usize, nu: usize) -> usize {
         + 2 * nx * nx + 2 * nx * nu // A'sv + G'l
 }
 
+mod trig;
+pub use trig::{sin_cos, SIN_COS_BOUND};
+
 #[cfg(test)]
 mod tests;
