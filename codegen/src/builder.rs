@@ -478,11 +478,17 @@ impl<'a> Builder<'a> {
 
         let any_fused =
             f_stats.fused > 0 || f_jac_stats.fused > 0 || jac_stats.is_some_and(|s| s.fused > 0);
-        let support = if any_fused {
+        let mut support = if any_fused {
             emit::fma_support()
         } else {
             quote!()
         };
+        if f_stats.trig_inputs > 0
+            || f_jac_stats.trig_inputs > 0
+            || jac_stats.is_some_and(|s| s.trig_inputs > 0)
+        {
+            support.extend(emit::trig_support());
+        }
         let ty = format_ident!("{}Model", emit::camel(name));
         let scheme = match self.integrator {
             Integrator::Euler => quote!(::gnms_solver::Scheme::Euler),

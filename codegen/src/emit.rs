@@ -66,6 +66,8 @@ pub struct FunctionStats {
     pub solve_columns: usize,
     /// Statements of that kernel for one column (the FMA instance runs them on four columns at once).
     pub solve_statements: usize,
+    /// Inputs whose sine and cosine come from one batched `sin_cos` call at the start ([`function`]).
+    pub trig_inputs: usize,
 }
 
 /// A deferred solve ([`crate::DeferredSolve`]) as the emitter finishes it: the graph's outputs are
@@ -371,6 +373,8 @@ fn float_arg(c: f64) -> TokenStream {
 struct Uses {
     x: bool,
     u: bool,
+    sin: bool,
+    cos: bool,
     w_read: bool,
     w_write: bool,
     out: [bool; 4],
@@ -380,6 +384,8 @@ impl Uses {
     fn merge(&mut self, o: Uses) {
         self.x |= o.x;
         self.u |= o.u;
+        self.sin |= o.sin;
+        self.cos |= o.cos;
         self.w_read |= o.w_read;
         self.w_write |= o.w_write;
         for k in 0..4 {
@@ -575,6 +581,14 @@ fn fma_attrs() -> TokenStream {
     }
 }
 
+/// The file-level import of the batched sine and cosine; emit once per file when any function has
+/// [`FunctionStats::trig_inputs`] > 0.
+pub(crate) fn trig_support() -> TokenStream {
+    quote!(
+        use ::gnms_solver::kernels::sin_cos;
+    )
+}
+
 /// File-level imports of the helpers that [`function`]s with multiply-adds call (they live in
 /// `gnms_solver::kernels`, which generated code depends on anyway); emit once per file when any
 /// function has [`FunctionStats::fused`] > 0.
@@ -596,6 +610,11 @@ pub(crate) fn fma_support() -> TokenStream {
 /// on x86-64, `name_fma` (compiled with `avx2,fma`); `name` picks one at run time. Every piece of a
 /// split function gets its own pair of instances, since a target feature does not reach into a
 /// function that is not inlined.
+///
+/// The sines and cosines of inputs (a robot's joint angles) are computed together by one call of
+/// `gnms_solver::kernels::sin_cos` at the start of the entry, in SIMD lanes rather than one libm call
+/// each; their statements read the arrays `sin` and `cos` it returns (handed to the pieces that read
+/// them).
 pub(crate) fn function(
     name: &str,
     doc: &str,
@@ -628,6 +647,30 @@ pub(crate) fn function(
     // A deferred solve needs the factor array in the entry, which the pieces fill.
     let single = pieces == 1 && solve.is_none();
     let generic = n_fused > 0;
+
+    // The inputs of the batched sine and cosine (in input order, so that `sin[k]` reads along the
+    // `angles` array), and each batched node's index in it.
+    let batched = |i: usize| match nodes[i] {
+        Node::Unary(op @ (Unary::Sin | Unary::Cos), a) if emitted(i) => match nodes[a as usize] {
+            Node::Input(k) => Some((op, k)),
+            _ => None,
+        },
+        _ => None,
+    };
+    let mut trig_inputs: Vec<u32> = (0..nodes.len())
+        .filter_map(|i| batched(i).map(|(_, k)| k))
+        .collect();
+    trig_inputs.sort_unstable();
+    trig_inputs.dedup();
+    let mut trig_of = vec![usize::MAX; nodes.len()];
+    let (mut any_sin, mut any_cos) = (false, false);
+    for i in 0..nodes.len() {
+        if let Some((op, k)) = batched(i) {
+            trig_of[i] = trig_inputs.partition_point(|&j| j < k);
+            any_sin |= op == Unary::Sin;
+            any_cos |= op == Unary::Cos;
+        }
+    }
 
     // Output targets: (lvalue, block) for each graph output.
     let mut targets = Vec::with_capacity(graph.outputs().len());
@@ -799,6 +842,16 @@ pub(crate) fn function(
                 },
                 _,
             ) => binary(op, arg(a, neg_a), arg(b, neg_b)),
+            (Form::Node, Node::Unary(op, _)) if trig_of[i] != usize::MAX => {
+                let k = Literal::usize_unsuffixed(trig_of[i]);
+                if op == Unary::Sin {
+                    uses.sin = true;
+                    quote!(sin[#k])
+                } else {
+                    uses.cos = true;
+                    quote!(cos[#k])
+                }
+            }
             (Form::Node, Node::Unary(Unary::Neg, a)) => {
                 let a = arg(a, false);
                 quote!(-#a)
@@ -862,6 +915,35 @@ pub(crate) fn function(
     // they call).
     let mut entry_plain = entry_stmts.clone();
     let mut entry_fma = entry_stmts;
+    let trig_len = Literal::usize_unsuffixed(trig_inputs.len());
+    if !trig_inputs.is_empty() {
+        let args: Vec<TokenStream> = trig_inputs
+            .iter()
+            .map(|&k| ctx.input(k as usize, &mut all))
+            .collect();
+        let name = |used: bool, n: &str| {
+            if used {
+                format_ident!("{}", n)
+            } else {
+                format_ident!("_")
+            }
+        };
+        let (sn, cn) = (name(any_sin, "sin"), name(any_cos, "cos"));
+        let call = |fma: TokenStream| {
+            quote! {
+                let angles = [#(#args),*];
+                let (#sn, #cn) = sin_cos::<#fma, #trig_len>(&angles);
+            }
+        };
+        // The single generic body is one function generic over FMA; split entries are two.
+        let plain_flag = if single && generic {
+            quote!(FMA)
+        } else {
+            quote!(false)
+        };
+        entry_plain.insert(0, call(plain_flag));
+        entry_fma.insert(0, call(quote!(true)));
+    }
     if single {
         all.merge(piece_uses[0]);
         entry_plain.extend(piece_stmts.into_iter().flatten());
@@ -888,6 +970,12 @@ pub(crate) fn function(
             }
             if uses.u {
                 param(quote!(u: &[f64; #nul]), quote!(u), "u");
+            }
+            if uses.sin {
+                param(quote!(sin: &[f64; #trig_len]), quote!(&sin), "sin");
+            }
+            if uses.cos {
+                param(quote!(cos: &[f64; #trig_len]), quote!(&cos), "cos");
             }
             if uses.w_write {
                 param(quote!(w: &mut [f64; #nwl]), quote!(&mut w), "w");
@@ -1056,6 +1144,7 @@ pub(crate) fn function(
             workspace: n_slots,
             solve_columns: solve.map_or(0, |p| p.columns.len()),
             solve_statements,
+            trig_inputs: trig_inputs.len(),
         },
     )
 }
@@ -1082,22 +1171,24 @@ struct Ctx<'g> {
 }
 
 impl Ctx<'_> {
+    /// The expression reading input `i` (`x[i]`, or `u[i - nx]`).
+    fn input(&self, i: usize, uses: &mut Uses) -> TokenStream {
+        if i < self.layout.nx {
+            uses.x = true;
+            let l = Literal::usize_unsuffixed(i);
+            quote!(x[#l])
+        } else {
+            uses.u = true;
+            let l = Literal::usize_unsuffixed(i - self.layout.nx);
+            quote!(u[#l])
+        }
+    }
+
     /// The expression reading node `id` (negated if `neg`) from piece `here` (`usize::MAX`: the
     /// unsplit body or the entry).
     fn operand(&self, id: usize, here: usize, neg: bool, uses: &mut Uses) -> TokenStream {
         let e = match self.nodes[id] {
-            Node::Input(i) => {
-                let i = i as usize;
-                if i < self.layout.nx {
-                    uses.x = true;
-                    let l = Literal::usize_unsuffixed(i);
-                    quote!(x[#l])
-                } else {
-                    uses.u = true;
-                    let l = Literal::usize_unsuffixed(i - self.layout.nx);
-                    quote!(u[#l])
-                }
-            }
+            Node::Input(i) => self.input(i as usize, uses),
             Node::Const(bits) => {
                 let c = f64::from_bits(bits);
                 return float(if neg { -c } else { c });

@@ -18,6 +18,7 @@ pub const SUBSTEPS: usize = 1;
 use ::gnms_solver::kernels::madd;
 #[cfg(target_arch = "x86_64")]
 use ::gnms_solver::kernels::fma_available;
+use ::gnms_solver::kernels::sin_cos;
 /// x' = f(x, u).
 pub fn f(x: &[f64; 12], u: &[f64; 6], xdot: &mut [f64; 12]) {
     #[cfg(target_arch = "x86_64")]
@@ -42,14 +43,16 @@ fn f_fma(x: &[f64; 12], u: &[f64; 6], xdot: &mut [f64; 12]) {
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 fn f_with<const FMA: bool>(x: &[f64; 12], u: &[f64; 6], xdot: &mut [f64; 12]) {
+    let angles = [x[1], x[2], x[3], x[4], x[5]];
+    let (sin, cos) = sin_cos::<FMA, 5>(&angles);
     xdot[0] = x[6];
     xdot[1] = x[7];
     xdot[2] = x[8];
     xdot[3] = x[9];
     xdot[4] = x[10];
     xdot[5] = x[11];
-    let v0 = x[1].sin();
-    let v1 = x[1].cos();
+    let v0 = sin[0];
+    let v1 = cos[0];
     let v2 = -v0;
     let v3 = -v1;
     let v4 = x[6] * v3;
@@ -58,8 +61,8 @@ fn f_with<const FMA: bool>(x: &[f64; 12], u: &[f64; 6], xdot: &mut [f64; 12]) {
     let v7 = -v6;
     let v8 = v0 * v6;
     let v9 = v1 * v7;
-    let v10 = x[2].sin();
-    let v11 = x[2].cos();
+    let v10 = sin[1];
+    let v11 = cos[1];
     let v12 = -v10;
     let v13 = v4 * v11;
     let v14 = madd::<FMA>(-v5, v10, v13);
@@ -75,8 +78,8 @@ fn f_with<const FMA: bool>(x: &[f64; 12], u: &[f64; 6], xdot: &mut [f64; 12]) {
     let v24 = v10 * v20;
     let v25 = madd::<FMA>(v11, v21, v24);
     let v26 = x[7] + x[8];
-    let v27 = x[3].sin();
-    let v28 = x[3].cos();
+    let v27 = sin[2];
+    let v28 = cos[2];
     let v29 = -v27;
     let v30 = -v28;
     let v31 = v14 * v29;
@@ -91,8 +94,8 @@ fn f_with<const FMA: bool>(x: &[f64; 12], u: &[f64; 6], xdot: &mut [f64; 12]) {
     let v40 = v28 * v36;
     let v41 = madd::<FMA>(-v25, v27, v40);
     let v42 = x[9] + v26;
-    let v43 = x[4].sin();
-    let v44 = x[4].cos();
+    let v43 = sin[3];
+    let v44 = cos[3];
     let v45 = -v43;
     let v46 = v42 * v43;
     let v47 = madd::<FMA>(v32, v44, v46);
@@ -105,8 +108,8 @@ fn f_with<const FMA: bool>(x: &[f64; 12], u: &[f64; 6], xdot: &mut [f64; 12]) {
     let v54 = v37 * v44;
     let v55 = madd::<FMA>(-v43, v50, v54);
     let v56 = x[10] + v34;
-    let v57 = x[5].sin();
-    let v58 = x[5].cos();
+    let v57 = sin[4];
+    let v58 = cos[4];
     let v59 = -v57;
     let v60 = v47 * v58;
     let v61 = madd::<FMA>(-v56, v57, v60);
@@ -1044,6 +1047,8 @@ pub fn f_jac_plain(
     a: &mut [[f64; 12]; 12],
     b: &mut [[f64; 12]; 6],
 ) {
+    let angles = [x[1], x[2], x[3], x[4], x[5]];
+    let (sin, cos) = sin_cos::<false, 5>(&angles);
     let mut fac = [0.0f64; 21];
     *a = [[0.0; 12]; 12];
     *b = [[0.0; 12]; 6];
@@ -1067,7 +1072,7 @@ pub fn f_jac_plain(
     b[5][11] = -1.0f64;
     fac[20] = -7802.522239832793f64;
     let mut w = [0.0f64; 238];
-    f_jac_part_0_plain(x, u, &mut w, xdot, a, &mut fac);
+    f_jac_part_0_plain(x, u, &sin, &cos, &mut w, xdot, a, &mut fac);
     f_jac_part_1_plain(x, &mut w, a);
     f_jac_part_2_plain(x, &w, a);
     #[cfg(target_arch = "x86_64")] f_jac_solve_sse2(&fac, a, b);
@@ -1084,6 +1089,8 @@ fn f_jac_fma(
     a: &mut [[f64; 12]; 12],
     b: &mut [[f64; 12]; 6],
 ) {
+    let angles = [x[1], x[2], x[3], x[4], x[5]];
+    let (sin, cos) = sin_cos::<true, 5>(&angles);
     let mut fac = [0.0f64; 21];
     *a = [[0.0; 12]; 12];
     *b = [[0.0; 12]; 6];
@@ -1107,7 +1114,7 @@ fn f_jac_fma(
     b[5][11] = -1.0f64;
     fac[20] = -7802.522239832793f64;
     let mut w = [0.0f64; 238];
-    f_jac_part_0_fma(x, u, &mut w, xdot, a, &mut fac);
+    f_jac_part_0_fma(x, u, &sin, &cos, &mut w, xdot, a, &mut fac);
     f_jac_part_1_fma(x, &mut w, a);
     f_jac_part_2_fma(x, &w, a);
     f_jac_solve_fma(&fac, a, b);
@@ -1118,14 +1125,16 @@ fn f_jac_fma(
 fn f_jac_part_0<const FMA: bool>(
     x: &[f64; 12],
     u: &[f64; 6],
+    sin: &[f64; 5],
+    cos: &[f64; 5],
     w: &mut [f64; 238],
     xdot: &mut [f64; 12],
     a: &mut [[f64; 12]; 12],
     fac: &mut [f64; 21],
 ) {
-    let v0 = x[1].sin();
+    let v0 = sin[0];
     w[0] = v0;
-    let v1 = x[1].cos();
+    let v1 = cos[0];
     w[1] = v1;
     let v2 = -v0;
     w[2] = v2;
@@ -1141,9 +1150,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[6] = v8;
     let v9 = v1 * v7;
     w[7] = v9;
-    let v10 = x[2].sin();
+    let v10 = sin[1];
     w[8] = v10;
-    let v11 = x[2].cos();
+    let v11 = cos[1];
     w[9] = v11;
     let v12 = -v10;
     w[10] = v12;
@@ -1177,9 +1186,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[19] = v31;
     let v32 = x[7] + x[8];
     w[20] = v32;
-    let v33 = x[3].sin();
+    let v33 = sin[2];
     w[21] = v33;
-    let v34 = x[3].cos();
+    let v34 = cos[2];
     w[22] = v34;
     let v35 = -v33;
     w[23] = v35;
@@ -1211,9 +1220,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[33] = v51;
     let v52 = x[9] + v32;
     w[34] = v52;
-    let v53 = x[4].sin();
+    let v53 = sin[3];
     w[35] = v53;
-    let v54 = x[4].cos();
+    let v54 = cos[3];
     w[36] = v54;
     let v55 = -v53;
     w[37] = v55;
@@ -1239,9 +1248,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[45] = v67;
     let v68 = x[10] + v44;
     w[46] = v68;
-    let v69 = x[5].sin();
+    let v69 = sin[4];
     w[47] = v69;
-    let v70 = x[5].cos();
+    let v70 = cos[4];
     w[48] = v70;
     let v71 = -v69;
     w[49] = v71;
@@ -3346,12 +3355,14 @@ fn f_jac_part_0<const FMA: bool>(
 fn f_jac_part_0_plain(
     x: &[f64; 12],
     u: &[f64; 6],
+    sin: &[f64; 5],
+    cos: &[f64; 5],
     w: &mut [f64; 238],
     xdot: &mut [f64; 12],
     a: &mut [[f64; 12]; 12],
     fac: &mut [f64; 21],
 ) {
-    f_jac_part_0::<false>(x, u, w, xdot, a, fac)
+    f_jac_part_0::<false>(x, u, sin, cos, w, xdot, a, fac)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
@@ -3359,12 +3370,14 @@ fn f_jac_part_0_plain(
 fn f_jac_part_0_fma(
     x: &[f64; 12],
     u: &[f64; 6],
+    sin: &[f64; 5],
+    cos: &[f64; 5],
     w: &mut [f64; 238],
     xdot: &mut [f64; 12],
     a: &mut [[f64; 12]; 12],
     fac: &mut [f64; 21],
 ) {
-    f_jac_part_0::<true>(x, u, w, xdot, a, fac)
+    f_jac_part_0::<true>(x, u, sin, cos, w, xdot, a, fac)
 }
 /// Piece 1 of `f_jac` (statements in trace order).
 #[inline(always)]

@@ -17,6 +17,7 @@ pub const SUBSTEPS: usize = 1;
 use ::gnms_solver::kernels::madd;
 #[cfg(target_arch = "x86_64")]
 use ::gnms_solver::kernels::fma_available;
+use ::gnms_solver::kernels::sin_cos;
 /// x' = f(x, u).
 pub fn f(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
     #[cfg(target_arch = "x86_64")]
@@ -41,10 +42,12 @@ fn f_fma(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 fn f_with<const FMA: bool>(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
+    let angles = [x[1]];
+    let (sin, cos) = sin_cos::<FMA, 1>(&angles);
     xdot[0] = x[2];
     xdot[1] = x[3];
-    let v0 = x[1].sin();
-    let v1 = x[1].cos();
+    let v0 = sin[0];
+    let v1 = cos[0];
     let v2 = x[3] * x[3];
     let v3 = v0 * v0;
     let v4 = madd::<FMA>(v3, 0.5f64, 1.0f64);
@@ -118,14 +121,16 @@ fn f_jac_with<const FMA: bool>(
     a: &mut [[f64; 4]; 4],
     b: &mut [[f64; 4]; 1],
 ) {
+    let angles = [x[1]];
+    let (sin, cos) = sin_cos::<FMA, 1>(&angles);
     *a = [[0.0; 4]; 4];
     *b = [[0.0; 4]; 1];
     xdot[0] = x[2];
     xdot[1] = x[3];
     a[2][0] = 1.0f64;
     a[3][1] = 1.0f64;
-    let v0 = x[1].sin();
-    let v1 = x[1].cos();
+    let v0 = sin[0];
+    let v1 = cos[0];
     let v2 = -v0;
     let v3 = x[3] * x[3];
     let v4 = x[3] + x[3];

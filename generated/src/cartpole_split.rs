@@ -17,6 +17,7 @@ pub const SUBSTEPS: usize = 1;
 use ::gnms_solver::kernels::madd;
 #[cfg(target_arch = "x86_64")]
 use ::gnms_solver::kernels::fma_available;
+use ::gnms_solver::kernels::sin_cos;
 /// x' = f(x, u).
 pub fn f(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
     #[cfg(target_arch = "x86_64")]
@@ -28,10 +29,12 @@ pub fn f(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
 /// `f` with separate multiplies and adds: what `f` runs on a CPU without FMA (results differ from the fused ones in the last bits).
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 pub fn f_plain(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
+    let angles = [x[1]];
+    let (sin, cos) = sin_cos::<false, 1>(&angles);
     xdot[0] = x[2];
     xdot[1] = x[3];
     let mut w = [0.0f64; 2];
-    f_part_0_plain(x, u, &mut w, xdot);
+    f_part_0_plain(x, u, &sin, &cos, &mut w, xdot);
     f_part_1_plain(&w, xdot);
 }
 /// `f` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA (`fma_available()`).
@@ -39,10 +42,12 @@ pub fn f_plain(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 fn f_fma(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
+    let angles = [x[1]];
+    let (sin, cos) = sin_cos::<true, 1>(&angles);
     xdot[0] = x[2];
     xdot[1] = x[3];
     let mut w = [0.0f64; 2];
-    f_part_0_fma(x, u, &mut w, xdot);
+    f_part_0_fma(x, u, &sin, &cos, &mut w, xdot);
     f_part_1_fma(&w, xdot);
 }
 /// Piece 0 of `f` (statements in trace order).
@@ -51,11 +56,13 @@ fn f_fma(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
 fn f_part_0<const FMA: bool>(
     x: &[f64; 4],
     u: &[f64; 1],
+    sin: &[f64; 1],
+    cos: &[f64; 1],
     w: &mut [f64; 2],
     xdot: &mut [f64; 4],
 ) {
-    let v0 = x[1].sin();
-    let v1 = x[1].cos();
+    let v0 = sin[0];
+    let v1 = cos[0];
     let v2 = x[3] * x[3];
     let v3 = v0 * v0;
     let v4 = madd::<FMA>(v3, 0.5f64, 1.0f64);
@@ -75,14 +82,28 @@ fn f_part_0<const FMA: bool>(
     w[1] = v15;
 }
 #[inline(never)]
-fn f_part_0_plain(x: &[f64; 4], u: &[f64; 1], w: &mut [f64; 2], xdot: &mut [f64; 4]) {
-    f_part_0::<false>(x, u, w, xdot)
+fn f_part_0_plain(
+    x: &[f64; 4],
+    u: &[f64; 1],
+    sin: &[f64; 1],
+    cos: &[f64; 1],
+    w: &mut [f64; 2],
+    xdot: &mut [f64; 4],
+) {
+    f_part_0::<false>(x, u, sin, cos, w, xdot)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn f_part_0_fma(x: &[f64; 4], u: &[f64; 1], w: &mut [f64; 2], xdot: &mut [f64; 4]) {
-    f_part_0::<true>(x, u, w, xdot)
+fn f_part_0_fma(
+    x: &[f64; 4],
+    u: &[f64; 1],
+    sin: &[f64; 1],
+    cos: &[f64; 1],
+    w: &mut [f64; 2],
+    xdot: &mut [f64; 4],
+) {
+    f_part_0::<true>(x, u, sin, cos, w, xdot)
 }
 /// Piece 1 of `f` (statements in trace order).
 #[inline(always)]
@@ -131,6 +152,8 @@ pub fn f_jac_plain(
     a: &mut [[f64; 4]; 4],
     b: &mut [[f64; 4]; 1],
 ) {
+    let angles = [x[1]];
+    let (sin, cos) = sin_cos::<false, 1>(&angles);
     *a = [[0.0; 4]; 4];
     *b = [[0.0; 4]; 1];
     xdot[0] = x[2];
@@ -138,7 +161,7 @@ pub fn f_jac_plain(
     a[2][0] = 1.0f64;
     a[3][1] = 1.0f64;
     let mut w = [0.0f64; 15];
-    f_jac_part_0_plain(x, &mut w);
+    f_jac_part_0_plain(x, &sin, &cos, &mut w);
     f_jac_part_1_plain(u, &mut w, a, b);
     f_jac_part_2_plain(u, &mut w);
     f_jac_part_3_plain(&w, xdot, a, b);
@@ -154,6 +177,8 @@ fn f_jac_fma(
     a: &mut [[f64; 4]; 4],
     b: &mut [[f64; 4]; 1],
 ) {
+    let angles = [x[1]];
+    let (sin, cos) = sin_cos::<true, 1>(&angles);
     *a = [[0.0; 4]; 4];
     *b = [[0.0; 4]; 1];
     xdot[0] = x[2];
@@ -161,7 +186,7 @@ fn f_jac_fma(
     a[2][0] = 1.0f64;
     a[3][1] = 1.0f64;
     let mut w = [0.0f64; 15];
-    f_jac_part_0_fma(x, &mut w);
+    f_jac_part_0_fma(x, &sin, &cos, &mut w);
     f_jac_part_1_fma(u, &mut w, a, b);
     f_jac_part_2_fma(u, &mut w);
     f_jac_part_3_fma(&w, xdot, a, b);
@@ -169,10 +194,15 @@ fn f_jac_fma(
 /// Piece 0 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
-fn f_jac_part_0<const FMA: bool>(x: &[f64; 4], w: &mut [f64; 15]) {
-    let v0 = x[1].sin();
+fn f_jac_part_0<const FMA: bool>(
+    x: &[f64; 4],
+    sin: &[f64; 1],
+    cos: &[f64; 1],
+    w: &mut [f64; 15],
+) {
+    let v0 = sin[0];
     w[0] = v0;
-    let v1 = x[1].cos();
+    let v1 = cos[0];
     w[1] = v1;
     let v2 = -v0;
     w[2] = v2;
@@ -199,14 +229,14 @@ fn f_jac_part_0<const FMA: bool>(x: &[f64; 4], w: &mut [f64; 15]) {
     w[10] = v15;
 }
 #[inline(never)]
-fn f_jac_part_0_plain(x: &[f64; 4], w: &mut [f64; 15]) {
-    f_jac_part_0::<false>(x, w)
+fn f_jac_part_0_plain(x: &[f64; 4], sin: &[f64; 1], cos: &[f64; 1], w: &mut [f64; 15]) {
+    f_jac_part_0::<false>(x, sin, cos, w)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn f_jac_part_0_fma(x: &[f64; 4], w: &mut [f64; 15]) {
-    f_jac_part_0::<true>(x, w)
+fn f_jac_part_0_fma(x: &[f64; 4], sin: &[f64; 1], cos: &[f64; 1], w: &mut [f64; 15]) {
+    f_jac_part_0::<true>(x, sin, cos, w)
 }
 /// Piece 1 of `f_jac` (statements in trace order).
 #[inline(always)]

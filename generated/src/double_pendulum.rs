@@ -18,6 +18,7 @@ pub const SUBSTEPS: usize = 1;
 use ::gnms_solver::kernels::madd;
 #[cfg(target_arch = "x86_64")]
 use ::gnms_solver::kernels::fma_available;
+use ::gnms_solver::kernels::sin_cos;
 /// x' = f(x, u).
 pub fn f(x: &[f64; 4], u: &[f64; 2], xdot: &mut [f64; 4]) {
     #[cfg(target_arch = "x86_64")]
@@ -42,12 +43,14 @@ fn f_fma(x: &[f64; 4], u: &[f64; 2], xdot: &mut [f64; 4]) {
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 fn f_with<const FMA: bool>(x: &[f64; 4], u: &[f64; 2], xdot: &mut [f64; 4]) {
+    let angles = [x[0], x[1]];
+    let (sin, cos) = sin_cos::<FMA, 2>(&angles);
     xdot[0] = x[2];
     xdot[1] = x[3];
-    let v0 = x[0].sin();
-    let v1 = x[0].cos();
-    let v2 = x[1].sin();
-    let v3 = x[1].cos();
+    let v0 = sin[0];
+    let v1 = cos[0];
+    let v2 = sin[1];
+    let v3 = cos[1];
     let v4 = -v2;
     let v5 = x[2] * (-0.5f64);
     let v6 = v3 * v5;
@@ -121,6 +124,8 @@ pub fn f_jac_plain(
     a: &mut [[f64; 4]; 4],
     b: &mut [[f64; 4]; 2],
 ) {
+    let angles = [x[0], x[1]];
+    let (sin, cos) = sin_cos::<false, 2>(&angles);
     let mut fac = [0.0f64; 3];
     *a = [[0.0; 4]; 4];
     *b = [[0.0; 4]; 2];
@@ -131,7 +136,7 @@ pub fn f_jac_plain(
     b[0][2] = -1.0f64;
     b[1][3] = -1.0f64;
     fac[2] = -11.985617259288905f64;
-    f_jac_part_0_plain(x, u, xdot, a, &mut fac);
+    f_jac_part_0_plain(x, u, &sin, &cos, xdot, a, &mut fac);
     #[cfg(target_arch = "x86_64")] f_jac_solve_sse2(&fac, a, b);
     #[cfg(not(target_arch = "x86_64"))] f_jac_solve_plain(&fac, a, b);
 }
@@ -146,6 +151,8 @@ fn f_jac_fma(
     a: &mut [[f64; 4]; 4],
     b: &mut [[f64; 4]; 2],
 ) {
+    let angles = [x[0], x[1]];
+    let (sin, cos) = sin_cos::<true, 2>(&angles);
     let mut fac = [0.0f64; 3];
     *a = [[0.0; 4]; 4];
     *b = [[0.0; 4]; 2];
@@ -156,7 +163,7 @@ fn f_jac_fma(
     b[0][2] = -1.0f64;
     b[1][3] = -1.0f64;
     fac[2] = -11.985617259288905f64;
-    f_jac_part_0_fma(x, u, xdot, a, &mut fac);
+    f_jac_part_0_fma(x, u, &sin, &cos, xdot, a, &mut fac);
     f_jac_solve_fma(&fac, a, b);
 }
 /// Piece 0 of `f_jac` (statements in trace order).
@@ -165,14 +172,16 @@ fn f_jac_fma(
 fn f_jac_part_0<const FMA: bool>(
     x: &[f64; 4],
     u: &[f64; 2],
+    sin: &[f64; 2],
+    cos: &[f64; 2],
     xdot: &mut [f64; 4],
     a: &mut [[f64; 4]; 4],
     fac: &mut [f64; 3],
 ) {
-    let v0 = x[0].sin();
-    let v1 = x[0].cos();
-    let v2 = x[1].sin();
-    let v3 = x[1].cos();
+    let v0 = sin[0];
+    let v1 = cos[0];
+    let v2 = sin[1];
+    let v3 = cos[1];
     let v4 = -v2;
     let v5 = x[2] * (-0.5f64);
     let v6 = v3 * v5;
@@ -298,11 +307,13 @@ fn f_jac_part_0<const FMA: bool>(
 fn f_jac_part_0_plain(
     x: &[f64; 4],
     u: &[f64; 2],
+    sin: &[f64; 2],
+    cos: &[f64; 2],
     xdot: &mut [f64; 4],
     a: &mut [[f64; 4]; 4],
     fac: &mut [f64; 3],
 ) {
-    f_jac_part_0::<false>(x, u, xdot, a, fac)
+    f_jac_part_0::<false>(x, u, sin, cos, xdot, a, fac)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
@@ -310,11 +321,13 @@ fn f_jac_part_0_plain(
 fn f_jac_part_0_fma(
     x: &[f64; 4],
     u: &[f64; 2],
+    sin: &[f64; 2],
+    cos: &[f64; 2],
     xdot: &mut [f64; 4],
     a: &mut [[f64; 4]; 4],
     fac: &mut [f64; 3],
 ) {
-    f_jac_part_0::<true>(x, u, xdot, a, fac)
+    f_jac_part_0::<true>(x, u, sin, cos, xdot, a, fac)
 }
 /// Finishes `f_jac`: maps each column's `r` to `U^-1 E U^-T r` in place at rows 2..4          of the listed columns of `a` (then `b` as `4 + k`), with the factor `fac` the          straight-line code computed.
 #[cfg(not(target_arch = "x86_64"))]

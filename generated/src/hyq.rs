@@ -18,6 +18,7 @@ pub const SUBSTEPS: usize = 1;
 use ::gnms_solver::kernels::madd;
 #[cfg(target_arch = "x86_64")]
 use ::gnms_solver::kernels::fma_available;
+use ::gnms_solver::kernels::sin_cos;
 /// x' = f(x, u).
 pub fn f(x: &[f64; 36], u: &[f64; 12], xdot: &mut [f64; 36]) {
     #[cfg(target_arch = "x86_64")]
@@ -29,6 +30,24 @@ pub fn f(x: &[f64; 36], u: &[f64; 12], xdot: &mut [f64; 36]) {
 /// `f` with separate multiplies and adds: what `f` runs on a CPU without FMA (results differ from the fused ones in the last bits).
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 pub fn f_plain(x: &[f64; 36], u: &[f64; 12], xdot: &mut [f64; 36]) {
+    let angles = [
+        x[0],
+        x[1],
+        x[2],
+        x[6],
+        x[7],
+        x[8],
+        x[9],
+        x[10],
+        x[11],
+        x[12],
+        x[13],
+        x[14],
+        x[15],
+        x[16],
+        x[17],
+    ];
+    let (sin, cos) = sin_cos::<false, 15>(&angles);
     xdot[6] = x[24];
     xdot[7] = x[25];
     xdot[8] = x[26];
@@ -42,7 +61,7 @@ pub fn f_plain(x: &[f64; 36], u: &[f64; 12], xdot: &mut [f64; 36]) {
     xdot[16] = x[34];
     xdot[17] = x[35];
     let mut w = [0.0f64; 249];
-    f_part_0_plain(x, &mut w);
+    f_part_0_plain(x, &sin, &cos, &mut w);
     f_part_1_plain(x, u, &w, xdot);
 }
 /// `f` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA (`fma_available()`).
@@ -50,6 +69,24 @@ pub fn f_plain(x: &[f64; 36], u: &[f64; 12], xdot: &mut [f64; 36]) {
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 fn f_fma(x: &[f64; 36], u: &[f64; 12], xdot: &mut [f64; 36]) {
+    let angles = [
+        x[0],
+        x[1],
+        x[2],
+        x[6],
+        x[7],
+        x[8],
+        x[9],
+        x[10],
+        x[11],
+        x[12],
+        x[13],
+        x[14],
+        x[15],
+        x[16],
+        x[17],
+    ];
+    let (sin, cos) = sin_cos::<true, 15>(&angles);
     xdot[6] = x[24];
     xdot[7] = x[25];
     xdot[8] = x[26];
@@ -63,22 +100,27 @@ fn f_fma(x: &[f64; 36], u: &[f64; 12], xdot: &mut [f64; 36]) {
     xdot[16] = x[34];
     xdot[17] = x[35];
     let mut w = [0.0f64; 249];
-    f_part_0_fma(x, &mut w);
+    f_part_0_fma(x, &sin, &cos, &mut w);
     f_part_1_fma(x, u, &w, xdot);
 }
 /// Piece 0 of `f` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
-fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
-    let v0 = x[0].sin();
-    let v1 = x[0].cos();
-    let v2 = x[1].sin();
+fn f_part_0<const FMA: bool>(
+    x: &[f64; 36],
+    sin: &[f64; 15],
+    cos: &[f64; 15],
+    w: &mut [f64; 249],
+) {
+    let v0 = sin[0];
+    let v1 = cos[0];
+    let v2 = sin[1];
     w[0] = v2;
-    let v3 = x[1].cos();
+    let v3 = cos[1];
     w[1] = v3;
-    let v4 = x[2].sin();
+    let v4 = sin[2];
     w[2] = v4;
-    let v5 = x[2].cos();
+    let v5 = cos[2];
     w[3] = v5;
     let v6 = v3 * v5;
     w[4] = v6;
@@ -103,9 +145,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     w[10] = v19;
     let v20 = v1 * v3;
     w[11] = v20;
-    let v21 = x[6].sin();
+    let v21 = sin[3];
     w[12] = v21;
-    let v22 = x[6].cos();
+    let v22 = cos[3];
     w[13] = v22;
     let v23 = -v21;
     w[14] = v23;
@@ -144,9 +186,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     let v55 = madd::<FMA>(v21, v51, v54);
     let v56 = -v49;
     let v57 = x[24] - x[18];
-    let v58 = x[7].sin();
+    let v58 = sin[4];
     w[16] = v58;
-    let v59 = x[7].cos();
+    let v59 = cos[4];
     w[17] = v59;
     let v60 = -v58;
     w[18] = v60;
@@ -175,9 +217,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     let v83 = v59 * v80;
     let v84 = madd::<FMA>(-v53, v58, v83);
     let v85 = x[25] - v46;
-    let v86 = x[8].sin();
+    let v86 = sin[5];
     w[19] = v86;
-    let v87 = x[8].cos();
+    let v87 = cos[5];
     w[20] = v87;
     let v88 = -v86;
     w[21] = v88;
@@ -205,9 +247,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     let v110 = v87 * v106;
     let v111 = madd::<FMA>(-v82, v86, v110);
     let v112 = x[26] + v85;
-    let v113 = x[12].sin();
+    let v113 = sin[9];
     w[22] = v113;
-    let v114 = x[12].cos();
+    let v114 = cos[9];
     w[23] = v114;
     let v115 = -v113;
     w[24] = v115;
@@ -241,9 +283,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     let v142 = v116 * v138;
     let v143 = madd::<FMA>(v113, v139, v142);
     let v144 = x[30] - x[18];
-    let v145 = x[13].sin();
+    let v145 = sin[10];
     w[26] = v145;
-    let v146 = x[13].cos();
+    let v146 = cos[10];
     w[27] = v146;
     let v147 = -v145;
     w[28] = v147;
@@ -272,9 +314,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     let v170 = v141 * v147;
     let v171 = madd::<FMA>(v146, v167, v170);
     let v172 = x[31] - v135;
-    let v173 = x[14].sin();
+    let v173 = sin[11];
     w[29] = v173;
-    let v174 = x[14].cos();
+    let v174 = cos[11];
     w[30] = v174;
     let v175 = -v173;
     w[31] = v175;
@@ -302,9 +344,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     let v197 = v169 * v175;
     let v198 = madd::<FMA>(v174, v193, v197);
     let v199 = x[32] + v172;
-    let v200 = x[9].sin();
+    let v200 = sin[6];
     w[32] = v200;
-    let v201 = x[9].cos();
+    let v201 = cos[6];
     w[33] = v201;
     let v202 = -v201;
     w[34] = v202;
@@ -335,9 +377,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     let v226 = v200 * v223;
     let v227 = madd::<FMA>(v50, v201, v226);
     let v228 = x[18] + x[27];
-    let v229 = x[10].sin();
+    let v229 = sin[7];
     w[36] = v229;
-    let v230 = x[10].cos();
+    let v230 = cos[7];
     w[37] = v230;
     let v231 = -v229;
     w[38] = v231;
@@ -367,9 +409,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     let v254 = v232 * v251;
     let v255 = madd::<FMA>(-v225, v229, v254);
     let v256 = x[28] + v220;
-    let v257 = x[11].sin();
+    let v257 = sin[8];
     w[40] = v257;
-    let v258 = x[11].cos();
+    let v258 = cos[8];
     w[41] = v258;
     let v259 = -v257;
     w[42] = v259;
@@ -403,9 +445,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     w[47] = v282;
     let v283 = x[29] + v256;
     w[48] = v283;
-    let v284 = x[15].sin();
+    let v284 = sin[12];
     w[49] = v284;
-    let v285 = x[15].cos();
+    let v285 = cos[12];
     w[50] = v285;
     let v286 = -v285;
     w[51] = v286;
@@ -439,9 +481,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     w[55] = v310;
     let v311 = x[18] + x[33];
     w[56] = v311;
-    let v312 = x[16].sin();
+    let v312 = sin[13];
     w[57] = v312;
-    let v313 = x[16].cos();
+    let v313 = cos[13];
     w[58] = v313;
     let v314 = -v312;
     w[59] = v314;
@@ -476,9 +518,9 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     w[64] = v338;
     let v339 = x[34] + v304;
     w[65] = v339;
-    let v340 = x[17].sin();
+    let v340 = sin[14];
     w[66] = v340;
-    let v341 = x[17].cos();
+    let v341 = cos[14];
     w[67] = v341;
     let v342 = -v340;
     w[68] = v342;
@@ -2321,14 +2363,14 @@ fn f_part_0<const FMA: bool>(x: &[f64; 36], w: &mut [f64; 249]) {
     w[248] = v1999;
 }
 #[inline(never)]
-fn f_part_0_plain(x: &[f64; 36], w: &mut [f64; 249]) {
-    f_part_0::<false>(x, w)
+fn f_part_0_plain(x: &[f64; 36], sin: &[f64; 15], cos: &[f64; 15], w: &mut [f64; 249]) {
+    f_part_0::<false>(x, sin, cos, w)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn f_part_0_fma(x: &[f64; 36], w: &mut [f64; 249]) {
-    f_part_0::<true>(x, w)
+fn f_part_0_fma(x: &[f64; 36], sin: &[f64; 15], cos: &[f64; 15], w: &mut [f64; 249]) {
+    f_part_0::<true>(x, sin, cos, w)
 }
 /// Piece 1 of `f` (statements in trace order).
 #[inline(always)]
@@ -3757,6 +3799,24 @@ pub fn f_jac_plain(
     a: &mut [[f64; 36]; 36],
     b: &mut [[f64; 36]; 12],
 ) {
+    let angles = [
+        x[0],
+        x[1],
+        x[2],
+        x[6],
+        x[7],
+        x[8],
+        x[9],
+        x[10],
+        x[11],
+        x[12],
+        x[13],
+        x[14],
+        x[15],
+        x[16],
+        x[17],
+    ];
+    let (sin, cos) = sin_cos::<false, 15>(&angles);
     let mut fac = [0.0f64; 171];
     *a = [[0.0; 36]; 36];
     *b = [[0.0; 36]; 12];
@@ -3802,7 +3862,7 @@ pub fn f_jac_plain(
     fac[167] = -38.18982215767189f64;
     fac[170] = -38.18982215767189f64;
     let mut w = [0.0f64; 768];
-    f_jac_part_0_plain(x, &mut w, a);
+    f_jac_part_0_plain(x, &sin, &cos, &mut w, a);
     f_jac_part_1_plain(x, u, &mut w, xdot, a, &mut fac);
     f_jac_part_2_plain(x, &mut w, a);
     f_jac_part_3_plain(x, &mut w, a);
@@ -3826,6 +3886,24 @@ fn f_jac_fma(
     a: &mut [[f64; 36]; 36],
     b: &mut [[f64; 36]; 12],
 ) {
+    let angles = [
+        x[0],
+        x[1],
+        x[2],
+        x[6],
+        x[7],
+        x[8],
+        x[9],
+        x[10],
+        x[11],
+        x[12],
+        x[13],
+        x[14],
+        x[15],
+        x[16],
+        x[17],
+    ];
+    let (sin, cos) = sin_cos::<true, 15>(&angles);
     let mut fac = [0.0f64; 171];
     *a = [[0.0; 36]; 36];
     *b = [[0.0; 36]; 12];
@@ -3871,7 +3949,7 @@ fn f_jac_fma(
     fac[167] = -38.18982215767189f64;
     fac[170] = -38.18982215767189f64;
     let mut w = [0.0f64; 768];
-    f_jac_part_0_fma(x, &mut w, a);
+    f_jac_part_0_fma(x, &sin, &cos, &mut w, a);
     f_jac_part_1_fma(x, u, &mut w, xdot, a, &mut fac);
     f_jac_part_2_fma(x, &mut w, a);
     f_jac_part_3_fma(x, &mut w, a);
@@ -3888,22 +3966,24 @@ fn f_jac_fma(
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 fn f_jac_part_0<const FMA: bool>(
     x: &[f64; 36],
+    sin: &[f64; 15],
+    cos: &[f64; 15],
     w: &mut [f64; 768],
     a: &mut [[f64; 36]; 36],
 ) {
-    let v0 = x[0].sin();
+    let v0 = sin[0];
     w[0] = v0;
-    let v1 = x[0].cos();
+    let v1 = cos[0];
     w[1] = v1;
-    let v2 = x[1].sin();
+    let v2 = sin[1];
     w[2] = v2;
     a[23][3] = v2;
-    let v3 = x[1].cos();
+    let v3 = cos[1];
     w[3] = v3;
-    let v4 = x[2].sin();
+    let v4 = sin[2];
     w[4] = v4;
     a[18][1] = v4;
-    let v5 = x[2].cos();
+    let v5 = cos[2];
     w[5] = v5;
     a[19][1] = v5;
     let v6 = v3 * v5;
@@ -3943,9 +4023,9 @@ fn f_jac_part_0<const FMA: bool>(
     let v21 = v1 * v3;
     w[18] = v21;
     a[23][5] = v21;
-    let v22 = x[6].sin();
+    let v22 = sin[3];
     w[19] = v22;
-    let v23 = x[6].cos();
+    let v23 = cos[3];
     w[20] = v23;
     let v24 = -v22;
     w[21] = v24;
@@ -4000,9 +4080,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[37] = v57;
     let v58 = x[24] - x[18];
     w[38] = v58;
-    let v59 = x[7].sin();
+    let v59 = sin[4];
     w[39] = v59;
-    let v60 = x[7].cos();
+    let v60 = cos[4];
     w[40] = v60;
     let v61 = -v59;
     w[41] = v61;
@@ -4051,9 +4131,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[57] = v88;
     let v89 = x[25] - v47;
     w[58] = v89;
-    let v90 = x[8].sin();
+    let v90 = sin[5];
     w[59] = v90;
-    let v91 = x[8].cos();
+    let v91 = cos[5];
     w[60] = v91;
     let v92 = -v90;
     w[61] = v92;
@@ -4097,9 +4177,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[75] = v116;
     let v117 = x[26] + v89;
     w[76] = v117;
-    let v118 = x[12].sin();
+    let v118 = sin[9];
     w[77] = v118;
-    let v119 = x[12].cos();
+    let v119 = cos[9];
     w[78] = v119;
     let v120 = -v118;
     w[79] = v120;
@@ -4146,9 +4226,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[92] = v148;
     let v149 = x[30] - x[18];
     w[93] = v149;
-    let v150 = x[13].sin();
+    let v150 = sin[10];
     w[94] = v150;
-    let v151 = x[13].cos();
+    let v151 = cos[10];
     w[95] = v151;
     let v152 = -v150;
     w[96] = v152;
@@ -4197,9 +4277,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[112] = v179;
     let v180 = x[31] - v140;
     w[113] = v180;
-    let v181 = x[14].sin();
+    let v181 = sin[11];
     w[114] = v181;
-    let v182 = x[14].cos();
+    let v182 = cos[11];
     w[115] = v182;
     let v183 = -v181;
     w[116] = v183;
@@ -4243,9 +4323,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[130] = v207;
     let v208 = x[32] + v180;
     w[131] = v208;
-    let v209 = x[9].sin();
+    let v209 = sin[6];
     w[132] = v209;
-    let v210 = x[9].cos();
+    let v210 = cos[6];
     w[133] = v210;
     let v211 = -v209;
     w[134] = v211;
@@ -4290,9 +4370,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[147] = v237;
     let v238 = x[18] + x[27];
     w[148] = v238;
-    let v239 = x[10].sin();
+    let v239 = sin[7];
     w[149] = v239;
-    let v240 = x[10].cos();
+    let v240 = cos[7];
     w[150] = v240;
     let v241 = -v239;
     w[151] = v241;
@@ -4335,9 +4415,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[164] = v265;
     let v266 = x[28] + v230;
     w[165] = v266;
-    let v267 = x[11].sin();
+    let v267 = sin[8];
     w[166] = v267;
-    let v268 = x[11].cos();
+    let v268 = cos[8];
     w[167] = v268;
     let v269 = -v267;
     w[168] = v269;
@@ -4379,9 +4459,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[181] = v292;
     let v293 = x[29] + v266;
     w[182] = v293;
-    let v294 = x[15].sin();
+    let v294 = sin[12];
     w[183] = v294;
-    let v295 = x[15].cos();
+    let v295 = cos[12];
     w[184] = v295;
     let v296 = -v294;
     w[185] = v296;
@@ -4424,9 +4504,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[197] = v321;
     let v322 = x[18] + x[33];
     w[198] = v322;
-    let v323 = x[16].sin();
+    let v323 = sin[13];
     w[199] = v323;
-    let v324 = x[16].cos();
+    let v324 = cos[13];
     w[200] = v324;
     let v325 = -v323;
     w[201] = v325;
@@ -4469,9 +4549,9 @@ fn f_jac_part_0<const FMA: bool>(
     w[214] = v349;
     let v350 = x[34] + v315;
     w[215] = v350;
-    let v351 = x[17].sin();
+    let v351 = sin[14];
     w[216] = v351;
-    let v352 = x[17].cos();
+    let v352 = cos[14];
     w[217] = v352;
     let v353 = -v351;
     w[218] = v353;
@@ -6485,14 +6565,26 @@ fn f_jac_part_0<const FMA: bool>(
     w[580] = v1999;
 }
 #[inline(never)]
-fn f_jac_part_0_plain(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
-    f_jac_part_0::<false>(x, w, a)
+fn f_jac_part_0_plain(
+    x: &[f64; 36],
+    sin: &[f64; 15],
+    cos: &[f64; 15],
+    w: &mut [f64; 768],
+    a: &mut [[f64; 36]; 36],
+) {
+    f_jac_part_0::<false>(x, sin, cos, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn f_jac_part_0_fma(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
-    f_jac_part_0::<true>(x, w, a)
+fn f_jac_part_0_fma(
+    x: &[f64; 36],
+    sin: &[f64; 15],
+    cos: &[f64; 15],
+    w: &mut [f64; 768],
+    a: &mut [[f64; 36]; 36],
+) {
+    f_jac_part_0::<true>(x, sin, cos, w, a)
 }
 /// Piece 1 of `f_jac` (statements in trace order).
 #[inline(always)]
