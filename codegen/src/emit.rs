@@ -664,9 +664,9 @@ pub(crate) fn function(
     trig_inputs.dedup();
     let mut trig_of = vec![usize::MAX; nodes.len()];
     let (mut any_sin, mut any_cos) = (false, false);
-    for i in 0..nodes.len() {
+    for (i, slot) in trig_of.iter_mut().enumerate() {
         if let Some((op, k)) = batched(i) {
-            trig_of[i] = trig_inputs.partition_point(|&j| j < k);
+            *slot = trig_inputs.partition_point(|&j| j < k);
             any_sin |= op == Unary::Sin;
             any_cos |= op == Unary::Cos;
         }

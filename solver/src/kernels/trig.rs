@@ -2,14 +2,17 @@
 //!
 //! Why: an emitted robot model starts with the sine and cosine of every joint angle, one libm `sincos`
 //! call each (HyQ: 15 per call of `f`, some 5% of a solver iteration). Here the whole batch is
-//! branch-free arithmetic in blocks of four lanes, compiled in this crate (optimised, whatever the
-//! caller's profile) once for AVX2 + FMA, where a block is one vector per operation, and once portably.
+//! branch-free arithmetic on blocks of lanes, compiled in this crate (optimised, whatever the
+//! caller's profile) once for AVX2 + FMA (four lanes per register, in intrinsics) and once portably
+//! (two scalar lanes side by side). HyQ's 15: about 58 ns against 104 ns for libm's `sincos`
+//! (AVX2 instance; the portable one about as fast as libm).
 //!
 //! Method, per lane: `x = k pi/2 + r` with `k = round(x 2/pi)` and `|r| <= pi/4` (plus rounding).
 //! Cody-Waite reduction: pi/2 is split into `C1 + C2 + C3` of 33 significant bits each and a 53-bit
 //! `C4`, so for `|k| < 2^20` every product `k * Ci` (i < 4) is exact with or without FMA,
-//! `x - k C1` is exact too (both lie on the 2^-52 grid, the difference below 1), and the two
-//! subtractions that follow keep their rounding errors (two-sum): `r` comes out as `hi + lo` with an
+//! `x - k C1` is exact too (both lie on the 2^-53 grid, the difference below 1), and the two
+//! subtractions that follow keep their rounding errors (fast two-sum; see [`lane`] for why it is
+//! exact here): `r` comes out as `hi + lo` with an
 //! error near 2^-130, far below `r` itself (at least about 2^-60 for doubles in range), so that even
 //! arguments next to a multiple of pi/2 keep their relative accuracy. Then minimax polynomials on
 //! `[-pi/4, pi/4]` (Remez exchange on the relative error, coefficients rounded to double one at a
@@ -41,11 +44,11 @@ pub fn sin_cos<const FMA: bool, const N: usize>(x: &[f64; N]) -> ([f64; N], [f64
     (s, c)
 }
 
-/// The portable instance: one lane at a time, separate multiplies and adds (LLVM pairs the lanes
-/// in SSE2 registers on x86-64).
+/// The portable instance: separate multiplies and adds on two lanes side by side, which LLVM pairs
+/// in SSE2 registers on x86-64 (one lane at a time runs about half again as long).
 #[inline(never)]
 fn sin_cos_plain(x: &[f64], s: &mut [f64], c: &mut [f64]) {
-    blocks::<f64>(x, s, c);
+    blocks::<[f64; 2]>(x, s, c);
 }
 
 /// The AVX2 + FMA instance: a block is one register, multiply-adds are fused.
@@ -56,33 +59,69 @@ fn sin_cos_fma(x: &[f64], s: &mut [f64], c: &mut [f64]) {
     blocks::<avx2::F64x4>(x, s, c);
 }
 
-/// Block width: one AVX2 register of doubles.
-const W: usize = 4;
+/// Largest block: the lanes of one value of either instance.
+const MAX_W: usize = 4;
 
-/// `x` in blocks of [`W`] lanes, the last one padded with zeros; std for any lane out of range or
-/// not finite.
+/// `x` in blocks of `V::WIDTH` lanes. A last partial block is the last `V::WIDTH` lanes again
+/// (lanes are independent: the overlap gets the same values twice), or, for fewer lanes than that,
+/// padded with zeros.
 #[inline(always)]
 fn blocks<V: Lanes>(x: &[f64], s: &mut [f64], c: &mut [f64]) {
+    const { assert!(V::WIDTH <= MAX_W) };
+    let w = V::WIDTH;
     let n = x.len().min(s.len()).min(c.len());
-    for base in (0..n).step_by(W) {
-        let v: [f64; W] = std::array::from_fn(|j| x.get(base + j).copied().unwrap_or(0.0));
-        let (mut vs, mut vc) = V::block(&v);
-        if v.iter().any(|v| !(v.abs() <= SIN_COS_BOUND)) {
-            for j in 0..W {
-                if !(v[j].abs() <= SIN_COS_BOUND) {
-                    (vs[j], vc[j]) = v[j].sin_cos();
-                }
+    let full = n - n % w;
+    for ((xb, sb), cb) in x[..full]
+        .chunks_exact(w)
+        .zip(s[..full].chunks_exact_mut(w))
+        .zip(c[..full].chunks_exact_mut(w))
+    {
+        block::<V>(xb, sb, cb);
+    }
+    if full < n && n >= w {
+        block::<V>(&x[n - w..n], &mut s[n - w..n], &mut c[n - w..n]);
+    } else if full < n {
+        let m = n - full;
+        let mut v = [0.0; MAX_W];
+        v[..m].copy_from_slice(&x[full..n]);
+        let (mut vs, mut vc) = ([0.0; MAX_W], [0.0; MAX_W]);
+        block::<V>(&v, &mut vs, &mut vc);
+        s[full..n].copy_from_slice(&vs[..m]);
+        c[full..n].copy_from_slice(&vc[..m]);
+    }
+}
+
+/// The first `V::WIDTH` lanes of `x` into `s` and `c`; std for any lane out of range or not finite.
+#[inline(always)]
+fn block<V: Lanes>(x: &[f64], s: &mut [f64], c: &mut [f64]) {
+    let (sv, cv) = lane(V::load(x));
+    sv.store(s);
+    cv.store(c);
+    let x = &x[..V::WIDTH];
+    // Without short-circuiting, so that the test is a few vector compares.
+    if x.iter().fold(false, |bad, &v| bad | !reduced(v)) {
+        for ((x, s), c) in x.iter().zip(s.iter_mut()).zip(c.iter_mut()) {
+            if !reduced(*x) {
+                (*s, *c) = x.sin_cos();
             }
-        }
-        for j in 0..W.min(n - base) {
-            s[base + j] = vs[j];
-            c[base + j] = vc[j];
         }
     }
 }
 
-/// The arithmetic of [`lane`], on one double or on a vector of them.
+/// Whether [`lane`] computes `x` (false for NaN).
+#[inline(always)]
+fn reduced(x: f64) -> bool {
+    x.abs() <= SIN_COS_BOUND
+}
+
+/// The arithmetic of [`lane`], on one double, a vector of them, or an array of either.
 trait Lanes: Copy {
+    /// Doubles in one value.
+    const WIDTH: usize;
+    /// The first `WIDTH` doubles of `x`.
+    fn load(x: &[f64]) -> Self;
+    /// Writes the first `WIDTH` doubles of `out`.
+    fn store(self, out: &mut [f64]);
     fn splat(v: f64) -> Self;
     fn add(self, b: Self) -> Self;
     fn sub(self, b: Self) -> Self;
@@ -96,11 +135,68 @@ trait Lanes: Copy {
     /// `(sin x, cos x)` from `(sin r, cos r)` for the quadrant `k mod 4` in the low bits of `t`:
     /// sin x = sin r, cos r, -sin r, -cos r and cos x = cos r, -sin r, -cos r, sin r.
     fn quadrant(t: Self, sin_r: Self, cos_r: Self) -> (Self, Self);
-    /// [`lane`] on the [`W`] doubles of `x`.
-    fn block(x: &[f64; W]) -> ([f64; W], [f64; W]);
+}
+
+impl<V: Lanes, const M: usize> Lanes for [V; M] {
+    const WIDTH: usize = M * V::WIDTH;
+    #[inline(always)]
+    fn load(x: &[f64]) -> Self {
+        std::array::from_fn(|i| V::load(&x[i * V::WIDTH..]))
+    }
+    #[inline(always)]
+    fn store(self, out: &mut [f64]) {
+        for (i, v) in self.into_iter().enumerate() {
+            v.store(&mut out[i * V::WIDTH..]);
+        }
+    }
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        [V::splat(v); M]
+    }
+    #[inline(always)]
+    fn add(self, b: Self) -> Self {
+        std::array::from_fn(|i| self[i].add(b[i]))
+    }
+    #[inline(always)]
+    fn sub(self, b: Self) -> Self {
+        std::array::from_fn(|i| self[i].sub(b[i]))
+    }
+    #[inline(always)]
+    fn mul(self, b: Self) -> Self {
+        std::array::from_fn(|i| self[i].mul(b[i]))
+    }
+    #[inline(always)]
+    fn madd(self, b: Self, c: Self) -> Self {
+        std::array::from_fn(|i| self[i].madd(b[i], c[i]))
+    }
+    #[inline(always)]
+    fn square_err(self, z: Self) -> Self {
+        std::array::from_fn(|i| self[i].square_err(z[i]))
+    }
+    #[inline(always)]
+    fn zero_or(self, other: Self) -> Self {
+        std::array::from_fn(|i| self[i].zero_or(other[i]))
+    }
+    #[inline(always)]
+    fn quadrant(t: Self, sin_r: Self, cos_r: Self) -> (Self, Self) {
+        let (mut s, mut c) = (sin_r, cos_r);
+        for i in 0..M {
+            (s[i], c[i]) = V::quadrant(t[i], sin_r[i], cos_r[i]);
+        }
+        (s, c)
+    }
 }
 
 impl Lanes for f64 {
+    const WIDTH: usize = 1;
+    #[inline(always)]
+    fn load(x: &[f64]) -> f64 {
+        x[0]
+    }
+    #[inline(always)]
+    fn store(self, out: &mut [f64]) {
+        out[0] = self;
+    }
     #[inline(always)]
     fn splat(v: f64) -> f64 {
         v
@@ -146,21 +242,12 @@ impl Lanes for f64 {
             f64::from_bits(c.to_bits() ^ ((q.wrapping_add(1) & 2) << 62)),
         )
     }
-    #[inline(always)]
-    fn block(x: &[f64; W]) -> ([f64; W], [f64; W]) {
-        let mut s = [0.0; W];
-        let mut c = [0.0; W];
-        for j in 0..W {
-            (s[j], c[j]) = lane(x[j]);
-        }
-        (s, c)
-    }
 }
 
 /// Four lanes in an AVX2 register.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{lane, Lanes, W};
+    use super::Lanes;
     use core::arch::x86_64::*;
 
     /// Only ever made inside `sin_cos_fma`, which runs only on a CPU with AVX2 and FMA: that is
@@ -169,6 +256,19 @@ mod avx2 {
     pub(super) struct F64x4(__m256d);
 
     impl Lanes for F64x4 {
+        const WIDTH: usize = 4;
+        #[inline(always)]
+        fn load(x: &[f64]) -> Self {
+            let x = &x[..4];
+            // SAFETY: see the type's doc; `x` has the 4 doubles read.
+            Self(unsafe { _mm256_loadu_pd(x.as_ptr()) })
+        }
+        #[inline(always)]
+        fn store(self, out: &mut [f64]) {
+            let out = &mut out[..4];
+            // SAFETY: see the type's doc; `out` has the 4 doubles written.
+            unsafe { _mm256_storeu_pd(out.as_mut_ptr(), self.0) }
+        }
         #[inline(always)]
         fn splat(v: f64) -> Self {
             // SAFETY: see the type's doc.
@@ -226,17 +326,6 @@ mod avx2 {
                 )
             }
         }
-        #[inline(always)]
-        fn block(x: &[f64; W]) -> ([f64; W], [f64; W]) {
-            let (mut s, mut c) = ([0.0; W], [0.0; W]);
-            // SAFETY: see the type's doc; the loads and stores are of `W` = 4 doubles.
-            unsafe {
-                let (vs, vc) = lane(Self(_mm256_loadu_pd(x.as_ptr())));
-                _mm256_storeu_pd(s.as_mut_ptr(), vs.0);
-                _mm256_storeu_pd(c.as_mut_ptr(), vc.0);
-            }
-            (s, c)
-        }
     }
 }
 
@@ -270,12 +359,12 @@ const COS: [f64; 6] = [
     -1.1365396304151681e-11,
 ];
 
-/// `a - b` as `(s, e)` with `s + e == a - b` exactly (Knuth's two-sum).
+/// `a - b` as `(s, e)` with `s + e == a - b` exactly (Dekker's fast two-sum), given that
+/// `|a| >= |b|` or that `a - b` is exact (then `e` is 0).
 #[inline(always)]
-fn two_diff<V: Lanes>(a: V, b: V) -> (V, V) {
+fn fast_two_diff<V: Lanes>(a: V, b: V) -> (V, V) {
     let s = a.sub(b);
-    let bb = s.sub(a);
-    (s, a.sub(s.sub(bb)).sub(b.add(bb)))
+    (s, a.sub(s).sub(b))
 }
 
 /// The polynomial with coefficients `p` (constant term first) at `z`, by Horner's rule.
@@ -293,10 +382,14 @@ fn lane<V: Lanes>(x: V) -> (V, V) {
     let c = V::splat;
     let t = x.madd(c(std::f64::consts::FRAC_2_PI), c(SHIFT));
     let k = t.sub(c(SHIFT));
-    // r = x - k pi/2 as hi + lo (see the module doc for why each step is exact).
+    // r = x - k pi/2 as hi + lo (see the module doc). |k| <= 2^19.35, so |k C2| < 2^-14.6 and
+    // |k C3| < 2^-49.4. Each fast two-sum is exact: where its first operand is the smaller, the
+    // difference is below twice the second, so within 2^53 steps of the grid both lie on
+    // (2^-66 for r1 and k C2, r1 being on x's grid; 2^-101 for k C3 and an exact s2, and s2 is
+    // exact whenever it is that small) and thus exact, which fast two-sum also handles.
     let r1 = k.madd(c(-C1), x);
-    let (s2, e2) = two_diff(r1, k.mul(c(C2)));
-    let (hi, e3) = two_diff(s2, k.mul(c(C3)));
+    let (s2, e2) = fast_two_diff(r1, k.mul(c(C2)));
+    let (hi, e3) = fast_two_diff(s2, k.mul(c(C3)));
     let lo = k.madd(c(-C4), e2.add(e3));
 
     let z = hi.mul(hi);

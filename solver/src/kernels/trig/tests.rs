@@ -192,8 +192,8 @@ fn batch_sizes_around_the_block_width_give_every_lane() {
         ($($n:literal)*) => {$(
             let x: [f64; $n] = xs[..$n].try_into().unwrap();
             for (s, c) in [sin_cos::<false, $n>(&x), sin_cos::<true, $n>(&x)] {
-                for i in 0..$n {
-                    assert!(ulps(s[i], x[i].sin()) <= MAX_ULPS && ulps(c[i], x[i].cos()) <= MAX_ULPS);
+                for ((s, c), x) in s.iter().zip(&c).zip(&x) {
+                    assert!(ulps(*s, x.sin()) <= MAX_ULPS && ulps(*c, x.cos()) <= MAX_ULPS);
                 }
             }
         )*};
