@@ -1699,26 +1699,34 @@ where
         done: (0..blocks).map(|_| None).collect(),
         error: first_error,
     });
-    let ready = std::sync::Condvar::new();
-    let lock = || shared.lock().unwrap_or_else(|e| e.into_inner());
+    let lock = || locked(&shared);
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    // Blocks handed over so far: the sweeping thread spins on it when it has to wait (a thread
+    // woken from sleep took 25-160 us on this project's 2-core VM, against blocks of tens of us).
+    let handed = AtomicUsize::new(0);
+    // Set when a linearising thread has stopped: by a panic, or after the sweep, when nobody waits.
+    let abandoned = AtomicBool::new(false);
     // Set when the sweep has ended (also by a panic), so that the threads that ran out of blocks
     // spin until then instead of going to sleep: the iteration's next region (the trial step)
-    // starts right after, and a sleeping thread took 25-160 us to join it.
-    let swept_all = std::sync::atomic::AtomicBool::new(false);
+    // starts right after.
+    let swept_all = AtomicBool::new(false);
     // Claims, linearises and hands over blocks until the queue is empty, then waits for the sweep.
-    let work = || loop {
-        let Some((k, mut blk)) = lock().queue.next() else {
-            while !swept_all.load(std::sync::atomic::Ordering::Acquire) {
-                std::hint::spin_loop();
-            }
-            return;
-        };
-        let e = linearise(&mut blk);
-        let mut g = lock();
-        g.error = lower(g.error, e);
-        g.done[k] = Some(blk);
-        drop(g);
-        ready.notify_one();
+    let work = || {
+        let _stopped = Release(&abandoned);
+        loop {
+            let Some((k, mut blk)) = lock().queue.next() else {
+                while !swept_all.load(Ordering::Acquire) {
+                    std::hint::spin_loop();
+                }
+                return;
+            };
+            let e = linearise(&mut blk);
+            let mut g = lock();
+            g.error = lower(g.error, e);
+            g.done[k] = Some(blk);
+            drop(g);
+            handed.fetch_add(1, Ordering::Release);
+        }
     };
     let mut swept = Ok(());
     pool.install(|| {
@@ -1747,7 +1755,17 @@ where
                     g.error = lower(g.error, e);
                     g.done[k] = Some(blk);
                 } else {
-                    g = ready.wait(g).unwrap_or_else(|e| e.into_inner());
+                    // Read under the lock: a block handed over after it counts.
+                    let seen = handed.load(Ordering::Acquire);
+                    drop(g);
+                    while handed.load(Ordering::Acquire) == seen {
+                        if abandoned.load(Ordering::Acquire) {
+                            // A linearising thread panicked; the scope re-raises its panic.
+                            return;
+                        }
+                        std::hint::spin_loop();
+                    }
+                    g = lock();
                 }
             }
         })
@@ -1893,6 +1911,8 @@ mod tests {
         bad: Vec<usize>,
         /// A stage whose `step` panics (usize::MAX: none), set after the initial rollout.
         panic_at: std::sync::atomic::AtomicUsize,
+        /// A stage whose sensitivities panic (usize::MAX: none).
+        panic_linearising: std::sync::atomic::AtomicUsize,
     }
 
     impl DiscreteDynamics<2, 1> for BadSensitivities {
@@ -1910,6 +1930,12 @@ mod tests {
             a: &mut SMatrix<f64, 2, 2>,
             b: &mut SMatrix<f64, 2, 1>,
         ) -> SVector<f64, 2> {
+            if n == self
+                .panic_linearising
+                .load(std::sync::atomic::Ordering::Relaxed)
+            {
+                panic!("sensitivities at stage {n}");
+            }
             let next = self.inner.step_with_sensitivities(n, x, u, a, b);
             if self.bad.contains(&n) {
                 a[(1, 0)] = f64::NAN;
@@ -1979,6 +2005,7 @@ mod tests {
                 inner: Integrated::new(Pendulum, IntegratorSettings::rk4(dt)).unwrap(),
                 bad: bad_sens,
                 panic_at: usize::MAX.into(),
+                panic_linearising: usize::MAX.into(),
             },
             cost: BadModels {
                 inner: cost,
@@ -2112,6 +2139,21 @@ mod tests {
                 .dynamics
                 .panic_at
                 .store(stage, std::sync::atomic::Ordering::Relaxed);
+            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.iterate()));
+            assert!(caught.is_err(), "stage {stage}");
+        }
+    }
+
+    #[test]
+    fn a_panic_while_linearising_reaches_the_caller_instead_of_hanging() {
+        // Blocks of the last, a middle and the first stages: some linearised by the sweeping
+        // thread, some by the other one, which the sweeping thread then waits for.
+        for stage in [36, 20, 9, 0] {
+            let (p, guess) = swing_up(37, vec![], vec![]);
+            let mut s = Solver::new(p, settings(2, true)).unwrap();
+            s.initialize(&guess).unwrap();
+            let at = &s.problem.dynamics.panic_linearising;
+            at.store(stage, std::sync::atomic::Ordering::Relaxed);
             let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.iterate()));
             assert!(caught.is_err(), "stage {stage}");
         }
