@@ -1677,13 +1677,12 @@ where
         });
         (a, b, m, h, hi) = (a_rest, b_rest, m_rest, h_rest, lo);
     }
-    let queue = queue.into_iter().enumerate();
     let Some(pool) = pool else {
         // One thread: each block is swept right after it is linearised, while its models are still
         // in cache (the phased order streams the whole horizon through memory three times).
         let mut error = first_error;
         let mut swept = Ok(());
-        for (_, mut blk) in queue {
+        for mut blk in queue {
             error = lower(error, linearise(&mut blk));
             if error.is_none() && swept.is_ok() {
                 swept = sweep(&mut stage_work, &blk, d, sol);
@@ -1695,7 +1694,7 @@ where
         return swept.map_err(|stage| SolverError::NonFiniteCost { iteration, stage });
     };
     let shared = std::sync::Mutex::new(Pipeline {
-        queue,
+        queue: queue.into_iter().enumerate(),
         done: (0..blocks).map(|_| None).collect(),
         error: first_error,
     });
