@@ -995,6 +995,9 @@ pub(crate) fn function(
                 }
             }
             let piece_doc = format!(" Piece {c} of `{name}` (statements in trace order).");
+            // A piece takes what it reads and writes: x, u, the work array, the outputs, and the
+            // batched sines and cosines.
+            let args_lint = quote!(#[allow(clippy::too_many_arguments)]);
             if generic {
                 let (pp, pf) = (
                     format_ident!("{}_plain", pname),
@@ -1004,15 +1007,18 @@ pub(crate) fn function(
                     #[doc = #piece_doc]
                     #[inline(always)]
                     #lints
+                    #args_lint
                     fn #pname<const FMA: bool>(#(#params),*) {
                         #(#stmts)*
                     }
                     #[inline(never)]
+                    #args_lint
                     fn #pp(#(#params),*) {
                         #pname::<false>(#(#pass),*)
                     }
                     #fma
                     #[inline(never)]
+                    #args_lint
                     fn #pf(#(#params),*) {
                         #pname::<true>(#(#pass),*)
                     }
@@ -1024,6 +1030,7 @@ pub(crate) fn function(
                     #[doc = #piece_doc]
                     #[inline(never)]
                     #lints
+                    #args_lint
                     fn #pname(#(#params),*) {
                         #(#stmts)*
                     }

@@ -1122,6 +1122,7 @@ fn f_jac_fma(
 /// Piece 0 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0<const FMA: bool>(
     x: &[f64; 12],
     u: &[f64; 6],
@@ -3352,6 +3353,7 @@ fn f_jac_part_0<const FMA: bool>(
     w[185] = v1999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0_plain(
     x: &[f64; 12],
     u: &[f64; 6],
@@ -3367,6 +3369,7 @@ fn f_jac_part_0_plain(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0_fma(
     x: &[f64; 12],
     u: &[f64; 6],
@@ -3382,6 +3385,7 @@ fn f_jac_part_0_fma(
 /// Piece 1 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_1<const FMA: bool>(
     x: &[f64; 12],
     w: &mut [f64; 238],
@@ -5471,18 +5475,21 @@ fn f_jac_part_1<const FMA: bool>(
     w[237] = v3999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_1_plain(x: &[f64; 12], w: &mut [f64; 238], a: &mut [[f64; 12]; 12]) {
     f_jac_part_1::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_1_fma(x: &[f64; 12], w: &mut [f64; 238], a: &mut [[f64; 12]; 12]) {
     f_jac_part_1::<true>(x, w, a)
 }
 /// Piece 2 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_2<const FMA: bool>(
     x: &[f64; 12],
     w: &[f64; 238],
@@ -6619,12 +6626,14 @@ fn f_jac_part_2<const FMA: bool>(
     a[11][6] = v5098;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_2_plain(x: &[f64; 12], w: &[f64; 238], a: &mut [[f64; 12]; 12]) {
     f_jac_part_2::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_2_fma(x: &[f64; 12], w: &[f64; 238], a: &mut [[f64; 12]; 12]) {
     f_jac_part_2::<true>(x, w, a)
 }

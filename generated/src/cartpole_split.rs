@@ -53,6 +53,7 @@ fn f_fma(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
 /// Piece 0 of `f` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_0<const FMA: bool>(
     x: &[f64; 4],
     u: &[f64; 1],
@@ -82,6 +83,7 @@ fn f_part_0<const FMA: bool>(
     w[1] = v15;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_0_plain(
     x: &[f64; 4],
     u: &[f64; 1],
@@ -95,6 +97,7 @@ fn f_part_0_plain(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_0_fma(
     x: &[f64; 4],
     u: &[f64; 1],
@@ -108,6 +111,7 @@ fn f_part_0_fma(
 /// Piece 1 of `f` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_1<const FMA: bool>(w: &[f64; 2], xdot: &mut [f64; 4]) {
     let v16 = 0.5f64 * w[0];
     let v17 = v16.recip();
@@ -115,12 +119,14 @@ fn f_part_1<const FMA: bool>(w: &[f64; 2], xdot: &mut [f64; 4]) {
     xdot[3] = v18;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_1_plain(w: &[f64; 2], xdot: &mut [f64; 4]) {
     f_part_1::<false>(w, xdot)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_1_fma(w: &[f64; 2], xdot: &mut [f64; 4]) {
     f_part_1::<true>(w, xdot)
 }
@@ -194,6 +200,7 @@ fn f_jac_fma(
 /// Piece 0 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0<const FMA: bool>(
     x: &[f64; 4],
     sin: &[f64; 1],
@@ -229,18 +236,21 @@ fn f_jac_part_0<const FMA: bool>(
     w[10] = v15;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0_plain(x: &[f64; 4], sin: &[f64; 1], cos: &[f64; 1], w: &mut [f64; 15]) {
     f_jac_part_0::<false>(x, sin, cos, w)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0_fma(x: &[f64; 4], sin: &[f64; 1], cos: &[f64; 1], w: &mut [f64; 15]) {
     f_jac_part_0::<true>(x, sin, cos, w)
 }
 /// Piece 1 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_1<const FMA: bool>(
     u: &[f64; 1],
     w: &mut [f64; 15],
@@ -271,6 +281,7 @@ fn f_jac_part_1<const FMA: bool>(
     w[13] = v31;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_1_plain(
     u: &[f64; 1],
     w: &mut [f64; 15],
@@ -282,6 +293,7 @@ fn f_jac_part_1_plain(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_1_fma(
     u: &[f64; 1],
     w: &mut [f64; 15],
@@ -293,6 +305,7 @@ fn f_jac_part_1_fma(
 /// Piece 2 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_2<const FMA: bool>(u: &[f64; 1], w: &mut [f64; 15]) {
     let v32 = -w[1];
     w[7] = v32;
@@ -317,18 +330,21 @@ fn f_jac_part_2<const FMA: bool>(u: &[f64; 1], w: &mut [f64; 15]) {
     w[14] = v47;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_2_plain(u: &[f64; 1], w: &mut [f64; 15]) {
     f_jac_part_2::<false>(u, w)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_2_fma(u: &[f64; 1], w: &mut [f64; 15]) {
     f_jac_part_2::<true>(u, w)
 }
 /// Piece 3 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_3<const FMA: bool>(
     w: &[f64; 15],
     xdot: &mut [f64; 4],
@@ -356,6 +372,7 @@ fn f_jac_part_3<const FMA: bool>(
     xdot[3] = v61;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_3_plain(
     w: &[f64; 15],
     xdot: &mut [f64; 4],
@@ -367,6 +384,7 @@ fn f_jac_part_3_plain(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_3_fma(
     w: &[f64; 15],
     xdot: &mut [f64; 4],

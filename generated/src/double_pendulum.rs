@@ -169,6 +169,7 @@ fn f_jac_fma(
 /// Piece 0 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0<const FMA: bool>(
     x: &[f64; 4],
     u: &[f64; 2],
@@ -304,6 +305,7 @@ fn f_jac_part_0<const FMA: bool>(
     a[3][2] = v111;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0_plain(
     x: &[f64; 4],
     u: &[f64; 2],
@@ -318,6 +320,7 @@ fn f_jac_part_0_plain(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0_fma(
     x: &[f64; 4],
     u: &[f64; 2],

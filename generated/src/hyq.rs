@@ -106,6 +106,7 @@ fn f_fma(x: &[f64; 36], u: &[f64; 12], xdot: &mut [f64; 36]) {
 /// Piece 0 of `f` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_0<const FMA: bool>(
     x: &[f64; 36],
     sin: &[f64; 15],
@@ -2363,18 +2364,21 @@ fn f_part_0<const FMA: bool>(
     w[248] = v1999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_0_plain(x: &[f64; 36], sin: &[f64; 15], cos: &[f64; 15], w: &mut [f64; 249]) {
     f_part_0::<false>(x, sin, cos, w)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_0_fma(x: &[f64; 36], sin: &[f64; 15], cos: &[f64; 15], w: &mut [f64; 249]) {
     f_part_0::<true>(x, sin, cos, w)
 }
 /// Piece 1 of `f` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_1<const FMA: bool>(
     x: &[f64; 36],
     u: &[f64; 12],
@@ -3757,12 +3761,14 @@ fn f_part_1<const FMA: bool>(
     xdot[5] = v3349;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_1_plain(x: &[f64; 36], u: &[f64; 12], w: &[f64; 249], xdot: &mut [f64; 36]) {
     f_part_1::<false>(x, u, w, xdot)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_part_1_fma(x: &[f64; 36], u: &[f64; 12], w: &[f64; 249], xdot: &mut [f64; 36]) {
     f_part_1::<true>(x, u, w, xdot)
 }
@@ -3964,6 +3970,7 @@ fn f_jac_fma(
 /// Piece 0 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0<const FMA: bool>(
     x: &[f64; 36],
     sin: &[f64; 15],
@@ -6565,6 +6572,7 @@ fn f_jac_part_0<const FMA: bool>(
     w[580] = v1999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0_plain(
     x: &[f64; 36],
     sin: &[f64; 15],
@@ -6577,6 +6585,7 @@ fn f_jac_part_0_plain(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_0_fma(
     x: &[f64; 36],
     sin: &[f64; 15],
@@ -6589,6 +6598,7 @@ fn f_jac_part_0_fma(
 /// Piece 1 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_1<const FMA: bool>(
     x: &[f64; 36],
     u: &[f64; 12],
@@ -8926,6 +8936,7 @@ fn f_jac_part_1<const FMA: bool>(
     w[767] = v3999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_1_plain(
     x: &[f64; 36],
     u: &[f64; 12],
@@ -8939,6 +8950,7 @@ fn f_jac_part_1_plain(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_1_fma(
     x: &[f64; 36],
     u: &[f64; 12],
@@ -8952,6 +8964,7 @@ fn f_jac_part_1_fma(
 /// Piece 2 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_2<const FMA: bool>(
     x: &[f64; 36],
     w: &mut [f64; 768],
@@ -11133,18 +11146,21 @@ fn f_jac_part_2<const FMA: bool>(
     w[421] = v5999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_2_plain(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_2::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_2_fma(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_2::<true>(x, w, a)
 }
 /// Piece 3 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_3<const FMA: bool>(
     x: &[f64; 36],
     w: &mut [f64; 768],
@@ -13244,18 +13260,21 @@ fn f_jac_part_3<const FMA: bool>(
     w[443] = v7999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_3_plain(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_3::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_3_fma(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_3::<true>(x, w, a)
 }
 /// Piece 4 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_4<const FMA: bool>(
     x: &[f64; 36],
     w: &mut [f64; 768],
@@ -15349,18 +15368,21 @@ fn f_jac_part_4<const FMA: bool>(
     a[16][20] = v9999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_4_plain(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_4::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_4_fma(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_4::<true>(x, w, a)
 }
 /// Piece 5 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_5<const FMA: bool>(
     x: &[f64; 36],
     w: &mut [f64; 768],
@@ -17606,18 +17628,21 @@ fn f_jac_part_5<const FMA: bool>(
     w[472] = v11999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_5_plain(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_5::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_5_fma(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_5::<true>(x, w, a)
 }
 /// Piece 6 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_6<const FMA: bool>(
     x: &[f64; 36],
     w: &mut [f64; 768],
@@ -19875,18 +19900,21 @@ fn f_jac_part_6<const FMA: bool>(
     w[731] = v13999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_6_plain(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_6::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_6_fma(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_6::<true>(x, w, a)
 }
 /// Piece 7 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_7<const FMA: bool>(
     x: &[f64; 36],
     w: &mut [f64; 768],
@@ -22003,18 +22031,21 @@ fn f_jac_part_7<const FMA: bool>(
     w[452] = v15999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_7_plain(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_7::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_7_fma(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_7::<true>(x, w, a)
 }
 /// Piece 8 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_8<const FMA: bool>(
     x: &[f64; 36],
     w: &mut [f64; 768],
@@ -24122,18 +24153,21 @@ fn f_jac_part_8<const FMA: bool>(
     w[156] = v17999;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_8_plain(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_8::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_8_fma(x: &[f64; 36], w: &mut [f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_8::<true>(x, w, a)
 }
 /// Piece 9 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_9<const FMA: bool>(
     x: &[f64; 36],
     w: &[f64; 768],
@@ -24836,12 +24870,14 @@ fn f_jac_part_9<const FMA: bool>(
     a[35][20] = v18649;
 }
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_9_plain(x: &[f64; 36], w: &[f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_9::<false>(x, w, a)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn f_jac_part_9_fma(x: &[f64; 36], w: &[f64; 768], a: &mut [[f64; 36]; 36]) {
     f_jac_part_9::<true>(x, w, a)
 }
