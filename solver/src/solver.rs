@@ -891,8 +891,9 @@ struct TrialOutcome {
 /// its stage costs, one task per interval; with `sweep`, the forward sweep first (eqs. 14-15), and,
 /// in the pool, overlapped with the rollouts: this thread sweeps while the others roll out each
 /// interval as soon as the sweep has passed it (an interval needs only its own stages' dx, du), and
-/// then joins them. On this project's 2-core machine the sweep (about 1 us per HyQ stage, serial)
-/// took about a third of the rollout phase that followed it.
+/// then joins them. On this project's 2-core machine the serial sweep on its own (0.11-0.18 ms at
+/// HyQ's N = 125 on 2 threads) had been half as long as the rollout phase that followed it; the
+/// two overlapped take 0.29-0.32 ms instead of 0.35-0.48.
 ///
 /// Every stage does the arithmetic of [`forward_sweep`], [`rollout`] and [`evaluate_cost`] in the
 /// same order, so the results are theirs bit for bit, whatever the scheduling. With `stats` each
