@@ -950,45 +950,28 @@ where
     let policy = closed_loop.then_some(&policy);
 
     // The intervals' slices, first interval first.
-    let mut tasks = Vec::with_capacity(m);
-    {
-        let (mut xs, mut us, mut ds) = (&mut x_trial[..n], &mut u_trial[..], &mut d_trial[..]);
-        let (mut cs, mut ss) = (&mut stage_cost[..], &mut stage_slope[..]);
-        for index in 0..m {
-            let (start, len) = (p.start(index), p.start(index + 1) - p.start(index));
-            let (x1, x2) = std::mem::take(&mut xs).split_at_mut(len);
-            let (u1, u2) = std::mem::take(&mut us).split_at_mut(len);
-            let (d1, d2) = std::mem::take(&mut ds).split_at_mut(len);
-            let (c1, c2) = std::mem::take(&mut cs).split_at_mut(len);
-            let (s1, s2) = std::mem::take(&mut ss).split_at_mut(len);
-            tasks.push(TrialInterval {
-                index,
-                start,
-                x: x1,
-                u: u1,
-                d: d1,
-                cost: c1,
-                slope: s1,
-            });
-            (xs, us, ds, cs, ss) = (x2, u2, d2, c2, s2);
-        }
-    }
+    let (dx, dx_end) = dx.split_at_mut(n);
+    let dx_end = &mut dx_end[0];
+    let tasks: Vec<TrialInterval<'_, NX, NU>> = interval_slices(p, &mut x_trial[..n])
+        .zip(interval_slices(p, u_trial))
+        .zip(interval_slices(p, d_trial))
+        .zip(interval_slices(p, stage_cost))
+        .zip(interval_slices(p, stage_slope))
+        .enumerate()
+        .map(|(index, ((((x, u), d), cost), slope))| TrialInterval {
+            index,
+            start: p.start(index),
+            x,
+            u,
+            d,
+            cost,
+            slope,
+        })
+        .collect();
+    let mut chunks: Vec<_> = interval_slices(p, dx).zip(interval_slices(p, du)).collect();
     // The sweep's output per interval, published as the sweep passes it.
     let swept: Vec<std::sync::OnceLock<SweptInterval<'_, NX, NU>>> =
         (0..m).map(|_| std::sync::OnceLock::new()).collect();
-    let (dx, dx_end) = dx.split_at_mut(n);
-    let dx_end = &mut dx_end[0];
-    let mut chunks = Vec::with_capacity(m);
-    {
-        let (mut dxs, mut dus) = (&mut dx[..], &mut du[..]);
-        for i in 0..m {
-            let len = p.start(i + 1) - p.start(i);
-            let (a1, a2) = std::mem::take(&mut dxs).split_at_mut(len);
-            let (b1, b2) = std::mem::take(&mut dus).split_at_mut(len);
-            chunks.push((a1, b1));
-            (dxs, dus) = (a2, b2);
-        }
-    }
     if !sweep {
         for (i, (dxs, dus)) in chunks.drain(..).enumerate() {
             let slice: SweptInterval<'_, NX, NU> = (dxs, dus);
@@ -1010,6 +993,12 @@ where
         }
         dx_n
     };
+    // |lambda_i|_inf with lambda_i = s_i + S_i dx_i, S read in place (`S * dx` would copy it first).
+    let lambda_norm = |i: usize, dx: &SVector<f64, NX>| {
+        let mut lambda = value_grad[i];
+        crate::kernels::mul_vec(&value_hess[i], dx, &mut lambda, Accum::Add);
+        lambda.amax()
+    };
     let run = |t: TrialInterval<'_, NX, NU>, (dxs, dus): SweptInterval<'_, NX, NU>| {
         let s = t.start;
         let mut lambda_max = 0.0_f64;
@@ -1018,10 +1007,7 @@ where
                 let i = s + j;
                 *slope = lq.stage[i].q_x.dot(&dxs[j]) + lq.stage[i].q_u.dot(&dus[j]);
                 if auto_merit && i > 0 {
-                    // lambda = s + S dx, with S read in place (`S * dx` would copy it first).
-                    let mut lambda = value_grad[i];
-                    crate::kernels::mul_vec(&value_hess[i], &dxs[j], &mut lambda, Accum::Add);
-                    lambda_max = lambda_max.max(lambda.amax());
+                    lambda_max = lambda_max.max(lambda_norm(i, &dxs[j]));
                 }
             }
         }
@@ -1047,59 +1033,55 @@ where
         (blown, l1.max(l2))
     };
 
-    let (blown, mut lambda_max) = match pool {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    // Set when the sweep has ended, also by a panic.
+    let sweep_ended = AtomicBool::new(false);
+    let queue = std::sync::Mutex::new(tasks.into_iter());
+    let found = std::sync::Mutex::new((None, 0.0));
+    // Claims intervals in order, waits (spinning) until the sweep has passed each one, rolls it out.
+    let work = || loop {
+        let Some(t) = locked(&queue).next() else {
+            return;
+        };
+        let slice = loop {
+            // The flag first: it is set after the sweep's last publication, so once it reads set,
+            // a slot still empty means the sweep panicked before this interval.
+            let ended = sweep_ended.load(Ordering::Acquire);
+            if let Some(slice) = swept[t.index].get() {
+                break *slice;
+            }
+            if ended {
+                return;
+            }
+            std::hint::spin_loop();
+        };
+        let r = run(t, slice);
+        let mut f = locked(&found);
+        *f = merge(*f, r);
+    };
+    match pool {
         None => {
             if sweep {
                 *dx_end = forward();
             }
-            tasks.into_iter().fold((None, 0.0), |acc, t| {
-                let slice = *swept[t.index].get().expect("published above");
-                merge(acc, run(t, slice))
-            })
+            work();
         }
-        Some(pool) => {
-            use std::sync::atomic::{AtomicBool, Ordering};
-            let abandoned = AtomicBool::new(false);
-            let queue = std::sync::Mutex::new(tasks.into_iter());
-            let found = std::sync::Mutex::new((None, 0.0));
-            // Claims intervals in order, waits (spinning) until the sweep has passed each one, rolls
-            // it out.
-            let work = || loop {
-                let Some(t) = locked(&queue).next() else {
-                    return;
-                };
-                let slice = loop {
-                    if let Some(slice) = swept[t.index].get() {
-                        break *slice;
-                    }
-                    if abandoned.load(Ordering::Acquire) {
-                        return;
-                    }
-                    std::hint::spin_loop();
-                };
-                let r = run(t, slice);
-                let mut f = locked(&found);
-                *f = merge(*f, r);
-            };
-            pool.in_place_scope(|scope| {
-                for _ in 1..pool.current_num_threads() {
-                    scope.spawn(|_| work());
-                }
-                if sweep {
-                    let _release = Release(&abandoned);
-                    *dx_end = forward();
-                }
-                work();
-            });
-            found.into_inner().unwrap_or_else(|e| e.into_inner())
-        }
-    };
+        Some(pool) => pool.in_place_scope(|scope| {
+            for _ in 1..pool.current_num_threads() {
+                scope.spawn(|_| work());
+            }
+            if sweep {
+                let _release = Release(&sweep_ended);
+                *dx_end = forward();
+            }
+            work();
+        }),
+    }
+    let (blown, mut lambda_max) = found.into_inner().unwrap_or_else(|e| e.into_inner());
     let mut terminal_slope = 0.0;
     if stats {
         if auto_merit {
-            let mut lambda = value_grad[n];
-            crate::kernels::mul_vec(&value_hess[n], dx_end, &mut lambda, Accum::Add);
-            lambda_max = lambda_max.max(lambda.amax());
+            lambda_max = lambda_max.max(lambda_norm(n, dx_end));
         }
         terminal_slope = lq.terminal.q_x.dot(dx_end);
     }
@@ -1115,6 +1097,17 @@ where
         lambda_max,
         terminal_slope,
     }
+}
+
+/// The first N entries of `v` cut at the starts of the shooting intervals of `p`, first interval
+/// first.
+fn interval_slices<'a, T>(p: &'a Partition, v: &'a mut [T]) -> impl Iterator<Item = &'a mut [T]> {
+    let mut rest = v;
+    (0..p.intervals()).map(move |i| {
+        let (head, tail) = std::mem::take(&mut rest).split_at_mut(p.start(i + 1) - p.start(i));
+        rest = tail;
+        head
+    })
 }
 
 /// The guard of a mutex, also when another thread panicked holding it.
@@ -1758,8 +1751,14 @@ where
                     // Read under the lock: a block handed over after it counts.
                     let seen = handed.load(Ordering::Acquire);
                     drop(g);
-                    while handed.load(Ordering::Acquire) == seen {
-                        if abandoned.load(Ordering::Acquire) {
+                    loop {
+                        // The flag first, so that a block handed over before a thread stopped
+                        // is still taken.
+                        let stopped = abandoned.load(Ordering::Acquire);
+                        if handed.load(Ordering::Acquire) != seen {
+                            break;
+                        }
+                        if stopped {
                             // A linearising thread panicked; the scope re-raises its panic.
                             return;
                         }
@@ -2126,6 +2125,37 @@ mod tests {
         assert!(caught.is_err());
         // The pool still runs work afterwards.
         assert_eq!(pool.install(|| with_pool_awake(Some(&pool), || 7)), 7);
+    }
+
+    #[test]
+    fn no_interval_is_skipped_when_the_sweep_ends_while_a_thread_waits_for_it() {
+        // One interval (single shooting): its rollout waits for the whole sweep, and a thread
+        // that found the interval not yet swept must still roll it out once the sweep has ended
+        // (a race there left a trial's rollout stale in about 1 fig4 iteration of 300). Many first
+        // iterations, each checked against one thread: with the race back in, this failed in one
+        // run of four here, so it guards by repetition across runs, not in every run.
+        let first = |s: &mut Solver<BadSensitivities, BadModels, 2, 1>,
+                     guess: &InitialGuess<2, 1>| {
+            s.initialize(guess).unwrap();
+            match s.iterate().unwrap() {
+                IterationOutcome::Continue(r) => fingerprint(&r, s),
+                out => panic!("{out:?}"),
+            }
+        };
+        let make = |threads| {
+            let (p, guess) = swing_up(8, vec![], vec![]);
+            let settings = Settings {
+                variant: Variant::ss(),
+                ..settings(threads, true)
+            };
+            (Solver::new(p, settings).unwrap(), guess)
+        };
+        let (mut one, guess) = make(1);
+        let expected = first(&mut one, &guess);
+        let (mut two, _) = make(2);
+        for k in 0..20_000 {
+            assert_eq!(first(&mut two, &guess), expected, "repetition {k}");
+        }
     }
 
     #[test]
