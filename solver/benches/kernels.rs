@@ -314,6 +314,17 @@ fn stage(c: &mut Criterion) {
             })
         });
     });
+    // The same data read as G_n with B_n = A_n G_n (the backward-Euler form).
+    let mut factored = p.clone();
+    factored.b_through_a.fill(true);
+    g.bench_function("lq_backward_sweep_b_through_a", |bn| {
+        let mut sol = LqSolution::<NX, NU>::zeros(STAGES);
+        bn.iter_custom(|iters| {
+            per_stage(iters, STAGES, || {
+                backward_sweep(black_box(&factored), &mut sol).unwrap()
+            })
+        });
+    });
     for (name, isa) in variants() {
         g.bench_function(BenchmarkId::new("kernels", name), |bn| {
             let mut sol = LqSolution::<NX, NU>::zeros(STAGES);
@@ -328,6 +339,7 @@ fn stage(c: &mut Criterion) {
                         let inp = StageInput {
                             a: &p.a[n],
                             b: &p.b[n],
+                            b_through_a: false,
                             d: &p.d[n],
                             cost: &p.stage[n],
                             hess: p.hessian.at(n),

@@ -61,4 +61,20 @@ pub trait DiscreteDynamics<const NX: usize, const NU: usize>: Sync {
     ) {
         self.step_with_sensitivities(n, x, u, a, b);
     }
+
+    /// A_n and either B_n (returns false) or a G_n with B_n = A_n G_n (returns true), for the
+    /// solver's LQ data, whose sweeps use G_n without forming B_n. By default
+    /// [`Self::sensitivities`]; the backward-Euler approximation, B_n = A_n dt B_c, overrides it
+    /// and skips the NU right-hand sides of its elimination.
+    fn sensitivities_factored(
+        &self,
+        n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+    ) -> bool {
+        self.sensitivities(n, x, u, a, b);
+        false
+    }
 }

@@ -506,12 +506,15 @@ impl<M> Integrated<M> {
     /// A_n, B_n by the chosen [`Sensitivity`], with the end state when it comes out of the same
     /// computation (`Exact`: the state is integrated with the sensitivities) and `None` for the
     /// one-Jacobian approximations at (x_n, u_n) with the full dt, which never integrate the state.
+    /// With `factored`, the backward-Euler approximation leaves G = dt B_c in `b` (B = A G) instead
+    /// of eliminating it too.
     fn sensitivities_with_state<const NX: usize, const NU: usize>(
         &self,
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
         a: &mut SMatrix<f64, NX, NX>,
         b: &mut SMatrix<f64, NX, NU>,
+        factored: bool,
     ) -> Option<SVector<f64, NX>>
     where
         M: ContinuousModel<NX, NU>,
@@ -540,8 +543,8 @@ impl<M> Integrated<M> {
                 // Position rows first, where pivoting among them fails only if I - dt dq'/dq is
                 // singular; then without that restriction, which decides.
                 let lead = self.model.positions();
-                if !(self.backward_euler(x, u, a, b, lead)
-                    || lead > 0 && self.backward_euler(x, u, a, b, 0))
+                if !(self.backward_euler(x, u, a, b, lead, factored)
+                    || lead > 0 && self.backward_euler(x, u, a, b, 0, factored))
                 {
                     // A singular I - dt A_c (an eigenvalue of A_c at 1/dt) leaves the linear model
                     // undefined: NaN makes the solver report a non-finite model at this stage.
@@ -553,8 +556,9 @@ impl<M> Integrated<M> {
         None
     }
 
-    /// A = (I - dt A_c)^-1 and B = A dt B_c in one elimination, A built in place, the first `lead`
-    /// pivots among the first `lead` rows; false when that elimination finds a singular matrix.
+    /// A = (I - dt A_c)^-1 and B = A dt B_c in one elimination (with `factored`, B left as dt B_c),
+    /// A built in place, the first `lead` pivots among the first `lead` rows; false when that
+    /// elimination finds a singular matrix.
     fn backward_euler<const NX: usize, const NU: usize>(
         &self,
         x: &SVector<f64, NX>,
@@ -562,6 +566,7 @@ impl<M> Integrated<M> {
         a: &mut SMatrix<f64, NX, NX>,
         b: &mut SMatrix<f64, NX, NU>,
         lead: usize,
+        factored: bool,
     ) -> bool
     where
         M: ContinuousModel<NX, NU>,
@@ -573,7 +578,11 @@ impl<M> Integrated<M> {
             a[(i, i)] += 1.0;
         }
         *b *= dt;
-        gauss_jordan(a, b, lead)
+        if factored {
+            gauss_jordan(a, &mut SMatrix::<f64, NX, 0>::zeros(), lead)
+        } else {
+            gauss_jordan(a, b, lead)
+        }
     }
 }
 
@@ -598,7 +607,7 @@ where
         a: &mut SMatrix<f64, NX, NX>,
         b: &mut SMatrix<f64, NX, NU>,
     ) -> SVector<f64, NX> {
-        self.sensitivities_with_state(x, u, a, b)
+        self.sensitivities_with_state(x, u, a, b, false)
             .unwrap_or_else(|| self.step(n, x, u))
     }
 
@@ -612,7 +621,21 @@ where
         a: &mut SMatrix<f64, NX, NX>,
         b: &mut SMatrix<f64, NX, NU>,
     ) {
-        self.sensitivities_with_state(x, u, a, b);
+        self.sensitivities_with_state(x, u, a, b, false);
+    }
+
+    /// Backward Euler: A = (I - dt A_c)^-1 and G = dt B_c, so that B = A G (the elimination without
+    /// its NU right-hand sides).
+    fn sensitivities_factored(
+        &self,
+        _n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+    ) -> bool {
+        self.sensitivities_with_state(x, u, a, b, true);
+        self.settings.sensitivity == Sensitivity::BackwardEulerApprox
     }
 }
 
@@ -706,7 +729,7 @@ mod tests {
     }
 
     /// x' = tanh(W x) + B u with 10 states: large enough for the kernel path of the products.
-    #[derive(Debug)]
+    #[derive(Debug, Clone)]
     struct Tanh10 {
         w: SMatrix<f64, 10, 10>,
         b: SMatrix<f64, 10, 3>,
@@ -1138,6 +1161,29 @@ mod tests {
         let (mut a2, mut b2) = (SMatrix::zeros(), SMatrix::zeros());
         d.sensitivities(0, &x, &u, &mut a2, &mut b2);
         assert_eq!((a2, b2), (a, b));
+        // The factored form: the same A (bit for bit: the right-hand sides never feed back into
+        // the pivots), and G = dt B_c with A G = B.
+        let (mut a3, mut g) = (SMatrix::zeros(), SMatrix::zeros());
+        assert!(d.sensitivities_factored(0, &x, &u, &mut a3, &mut g));
+        assert_eq!(a3, a);
+        assert_eq!(g, b_c * dt);
+        assert!((a3 * g - b).amax() < 1e-13 * b.amax());
+        // The other sensitivities are not factored: B as `sensitivities` gives it.
+        for sensitivity in [Sensitivity::Exact, Sensitivity::ForwardEulerApprox] {
+            let e = Integrated::new(
+                d.model.clone(),
+                IntegratorSettings {
+                    sensitivity,
+                    ..d.settings
+                },
+            )
+            .unwrap();
+            let (mut a4, mut b4) = (SMatrix::zeros(), SMatrix::zeros());
+            let (mut a5, mut b5) = (SMatrix::zeros(), SMatrix::zeros());
+            assert!(!e.sensitivities_factored(0, &x, &u, &mut a4, &mut b4));
+            e.sensitivities(0, &x, &u, &mut a5, &mut b5);
+            assert_eq!((a4, b4), (a5, b5));
+        }
     }
 
     #[test]

@@ -134,6 +134,8 @@ trait Terms<const M: usize> {
 
 /// A (M x K, column-major) and Bop.
 struct One<'a, const M: usize, const K: usize, R: Right>(&'a [[f64; M]; K], &'a R);
+/// -A Bop.
+struct Minus<'a, const M: usize, const K: usize, R: Right>(&'a [[f64; M]; K], &'a R);
 /// A Bop - A2 Bop2.
 struct MinusSecond<'a, const M: usize, const K: usize, const K2: usize, R: Right, R2: Right>(
     &'a [[f64; M]; K],
@@ -183,6 +185,18 @@ impl<const M: usize, const K: usize, R: Right> Terms<M> for One<'_, M, K, R> {
         j0: usize,
     ) {
         accumulate_one::<M, K, MR, NR, FMA, false>(self.0, self.1, acc, i0, j0)
+    }
+}
+
+impl<const M: usize, const K: usize, R: Right> Terms<M> for Minus<'_, M, K, R> {
+    #[inline(always)]
+    fn accumulate<const MR: usize, const NR: usize, const FMA: bool>(
+        &self,
+        acc: &mut [[f64; MR]; NR],
+        i0: usize,
+        j0: usize,
+    ) {
+        accumulate_one::<M, K, MR, NR, FMA, true>(self.0, self.1, acc, i0, j0)
     }
 }
 
@@ -651,7 +665,12 @@ struct Line<T>(T);
 #[derive(Debug, Clone, Copy)]
 pub struct StageInput<'a, const NX: usize, const NU: usize> {
     pub a: &'a SMatrix<f64, NX, NX>,
+    /// B_n, or G_n with B_n = A_n G_n when `b_through_a`.
     pub b: &'a SMatrix<f64, NX, NU>,
+    /// Whether `b` holds G_n (B_n = A_n G_n, as for the backward-Euler sensitivities): the stage
+    /// then never forms B_n (A'S'B = Y G and B'S'B = G'Y G with Y = A'S'A, which the S-update needs
+    /// anyway), one NX x NX x NU product fewer.
+    pub b_through_a: bool,
     pub d: &'a SVector<f64, NX>,
     pub cost: &'a StageQuadratic<NX, NU>,
     pub hess: &'a StageHessian<NX, NU>,
@@ -693,6 +712,11 @@ pub struct NonFiniteH;
 /// triangle (rounded to whole vector registers) in one pass, Q's block as the accumulators' start,
 /// and is mirrored, so S comes out exactly symmetric. The gain is solved in transposed form
 /// (substitutions vectorise over NX), and G' comes out of A'PB already transposed.
+///
+/// With B = A G (`b_through_a`), Y = A'PA is formed first (upper triangle, mirrored, in S's
+/// storage), A'PB = Y G and B'PB = G'(Y G), and S = Y + Q - Zn Zn' adds to it: the NX x NX x NU
+/// product S'B drops out, a symmetric mirror comes in (6.03 against 6.26 us per stage at 36 / 12,
+/// min of 400 alternated sweeps).
 #[inline(always)]
 fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>(
     work: &mut StageWork<NX, NU>,
@@ -720,28 +744,45 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     let mut sv = Line(inp.sv_next.data.0[0]);
     gemv::<NX, NX, FMA>(s_next, &inp.d.data.0[0], &mut sv.0, Accum::Add);
 
-    // PA = S'A, PB = S'B: S' (symmetric) is the left factor, so both run on its contiguous columns.
+    // PA = S'A: S' (symmetric) is the left factor, so the product runs on its contiguous columns.
     product::<NX, NX, NX, W, FMA>(s_next, &Plain(a), &mut pa.0, Accum::Set, false);
-    product::<NX, NX, NU, W, FMA>(s_next, &Plain(b), &mut pb.0, Accum::Set, false);
-
-    // A' and B', the left factors of every product with A', B': transposed after the products
-    // above have brought A and B into L1 (transposed first, the cache misses on A and B were
-    // exposed in the strided copy instead of overlapping with the FMAs).
+    // A', the left factor of every product with A': transposed after the product above has
+    // brought A into L1 (transposed first, the cache misses on A were exposed in the strided copy
+    // instead of overlapping with the FMAs).
     transpose_into(a, &mut at.0);
-    transpose_into(b, &mut bt.0);
-
-    // G' = P' + A'PB; H = sym(R + B'PB); h = q_u + B' sv.
     transpose_into(&ch.hess_ux.data.0, &mut gt.0);
-    product::<NX, NX, NU, W, FMA>(&at.0, &Plain(&pb.0), &mut gt.0, Accum::Add, false);
     hb.0 = ch.hess_uu.data.0;
+    let mut h = Line(c.q_u.data.0[0]);
+    // A' sv, when B = A G already needed for h.
+    let mut atsv = Line([0.0; NX]);
+    let s = &mut out.s.data.0;
+    if inp.b_through_a {
+        // Y = A'PA (symmetric) in S's storage, PB := Y G = A'S'B, G' = P' + PB, H = sym(R + G'PB),
+        // h = q_u + G'(A' sv): B'S'B = G'A'S'A G, and Y is the S-update's term anyway.
+        product::<NX, NX, NX, W, FMA>(&at.0, &Plain(&pa.0), s, Accum::Set, true);
+        mirror_upper(s);
+        product::<NX, NX, NU, W, FMA>(s, &Plain(b), &mut pb.0, Accum::Set, false);
+        transpose_into(b, &mut bt.0);
+        for (gj, pj) in gt.0.iter_mut().zip(&pb.0) {
+            for (g, p) in gj.iter_mut().zip(pj) {
+                *g += p;
+            }
+        }
+        gemv::<NX, NX, FMA>(&at.0, &sv.0, &mut atsv.0, Accum::Set);
+        gemv::<NU, NX, FMA>(&bt.0, &atsv.0, &mut h.0, Accum::Add);
+    } else {
+        // PB = S'B, G' = P' + A'PB, H = sym(R + B'PB), h = q_u + B' sv.
+        product::<NX, NX, NU, W, FMA>(s_next, &Plain(b), &mut pb.0, Accum::Set, false);
+        transpose_into(b, &mut bt.0);
+        product::<NX, NX, NU, W, FMA>(&at.0, &Plain(&pb.0), &mut gt.0, Accum::Add, false);
+        gemv::<NU, NX, FMA>(&bt.0, &sv.0, &mut h.0, Accum::Add);
+    }
     product::<NU, NX, NU, W, FMA>(&bt.0, &Plain(&pb.0), &mut hb.0, Accum::Add, false);
     for j in 0..NU {
         for i in 0..NU {
             hm.0[j][i] = 0.5 * (hb.0[j][i] + hb.0[i][j]);
         }
     }
-    let mut h = Line(c.q_u.data.0[0]);
-    gemv::<NU, NX, FMA>(&bt.0, &sv.0, &mut h.0, Accum::Add);
 
     // Factor H (regularised as in lq::factor_regularised); Zn = -G' Lh^{-T}, L' = Zn Lh^{-1}, and
     // the same two substitutions for l.
@@ -758,16 +799,24 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     // the accumulators' start), then sym(Q) completed and mirrored in one pass over the strided
     // entries.
     let q = &ch.hess_xx.data.0;
-    let s = &mut out.s.data.0;
-    let terms = Plus(
-        q,
-        MinusSecond(&at.0, &Plain(&pa.0), &zn.0, &Transposed(&zn.0)),
-    );
-    product_t::<NX, NX, W, FMA>(&terms, s, Accum::Set, true);
-    // s = q_x + A' sv + G' l (- tau L' l).
     let svo = &mut out.sv.data.0[0];
     *svo = c.q_x.data.0[0];
-    gemv::<NX, NX, FMA>(&at.0, &sv.0, svo, Accum::Add);
+    if inp.b_through_a {
+        // S holds Y already: Q - Zn Zn' added on the upper triangle in one pass.
+        let terms = Plus(q, Minus(&zn.0, &Transposed(&zn.0)));
+        product_t::<NX, NX, W, FMA>(&terms, s, Accum::Add, true);
+        for (o, v) in svo.iter_mut().zip(&atsv.0) {
+            *o += v;
+        }
+    } else {
+        let terms = Plus(
+            q,
+            MinusSecond(&at.0, &Plain(&pa.0), &zn.0, &Transposed(&zn.0)),
+        );
+        product_t::<NX, NX, W, FMA>(&terms, s, Accum::Set, true);
+        gemv::<NX, NX, FMA>(&at.0, &sv.0, svo, Accum::Add);
+    }
+    // s = q_x + A' sv + G' l (- tau L' l).
     gemv::<NX, NU, FMA>(&gt.0, &l, svo, Accum::Add);
     if tau > 0.0 {
         let mut lt_tau = Line(lt.0);

@@ -13,7 +13,12 @@ use nalgebra::{Cholesky, SMatrix, SVector};
 #[derive(Debug, Clone)]
 pub struct LqProblem<const NX: usize, const NU: usize> {
     pub a: Vec<SMatrix<f64, NX, NX>>,
+    /// B_n, or G_n with B_n = A_n G_n where `b_through_a[n]` (see [`Self::input`]).
     pub b: Vec<SMatrix<f64, NX, NU>>,
+    /// Per stage, whether `b` holds G_n: dynamics whose input sensitivity factors so (the
+    /// backward-Euler approximation, B_n = A_n dt B_c) hand over G_n, and the sweeps use it without
+    /// forming B_n.
+    pub b_through_a: Vec<bool>,
     pub d: Vec<SVector<f64, NX>>,
     pub stage: Vec<StageQuadratic<NX, NU>>,
     pub hessian: StageHessians<NX, NU>,
@@ -56,6 +61,7 @@ impl<const NX: usize, const NU: usize> LqProblem<NX, NU> {
         Self {
             a: vec![SMatrix::zeros(); stages],
             b: vec![SMatrix::zeros(); stages],
+            b_through_a: vec![false; stages],
             d: vec![SVector::zeros(); stages],
             stage: vec![StageQuadratic::default(); stages],
             hessian: if shared_hessian {
@@ -69,6 +75,15 @@ impl<const NX: usize, const NU: usize> LqProblem<NX, NU> {
 
     pub fn stages(&self) -> usize {
         self.a.len()
+    }
+
+    /// B_n, formed from A_n G_n where `b` holds G_n.
+    pub fn input(&self, n: usize) -> SMatrix<f64, NX, NU> {
+        if self.b_through_a[n] {
+            self.a[n] * self.b[n]
+        } else {
+            self.b[n]
+        }
     }
 }
 
@@ -173,6 +188,7 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
         let models = StageModels {
             a: &p.a[n],
             b: &p.b[n],
+            b_through_a: p.b_through_a[n],
             d: &p.d[n],
             cost: &p.stage[n],
             hess: p.hessian.at(n),
@@ -197,7 +213,9 @@ pub fn backward_terminal<const NX: usize, const NU: usize>(
 /// solver's pipelined sweep reads blocks of them while other blocks are still being written).
 pub struct StageModels<'a, const NX: usize, const NU: usize> {
     pub a: &'a SMatrix<f64, NX, NX>,
+    /// B_n, or G_n with B_n = A_n G_n when `b_through_a`.
     pub b: &'a SMatrix<f64, NX, NU>,
+    pub b_through_a: bool,
     pub d: &'a SVector<f64, NX>,
     pub cost: &'a StageQuadratic<NX, NU>,
     pub hess: &'a StageHessian<NX, NU>,
@@ -216,6 +234,7 @@ pub fn sweep_stage<const NX: usize, const NU: usize>(
     let inp = StageInput {
         a: models.a,
         b: models.b,
+        b_through_a: models.b_through_a,
         d: models.d,
         cost: models.cost,
         hess: models.hess,
@@ -247,7 +266,8 @@ pub fn forward_sweep<const NX: usize, const NU: usize>(
     }
 }
 
-/// Stage n of [`forward_sweep`]: du_n = l_n + L_n dx_n and dx_{n+1} = A_n dx_n + B_n du_n + d_n.
+/// Stage n of [`forward_sweep`]: du_n = l_n + L_n dx_n and dx_{n+1} = A_n dx_n + B_n du_n + d_n, or
+/// A_n (dx_n + G_n du_n) + d_n where B_n = A_n G_n (the same count of multiply-adds, B_n not formed).
 #[inline]
 pub(crate) fn forward_stage<const NX: usize, const NU: usize>(
     p: &LqProblem<NX, NU>,
@@ -260,7 +280,13 @@ pub(crate) fn forward_stage<const NX: usize, const NU: usize>(
     let mut du = *ff;
     mul_vec(gain, dx, &mut du, Accum::Add);
     let mut next = p.d[n];
-    mul_vec(&p.a[n], dx, &mut next, Accum::Add);
-    mul_vec(&p.b[n], &du, &mut next, Accum::Add);
+    if p.b_through_a[n] {
+        let mut y = *dx;
+        mul_vec(&p.b[n], &du, &mut y, Accum::Add);
+        mul_vec(&p.a[n], &y, &mut next, Accum::Add);
+    } else {
+        mul_vec(&p.a[n], dx, &mut next, Accum::Add);
+        mul_vec(&p.b[n], &du, &mut next, Accum::Add);
+    }
     (du, next)
 }

@@ -485,6 +485,7 @@ where
             + bytes(&ws.stage_slope)
             + bytes(&lq.a)
             + bytes(&lq.b)
+            + bytes(&lq.b_through_a)
             + bytes(&lq.d)
             + bytes(&lq.stage)
             + match &lq.hessian {
@@ -1366,10 +1367,21 @@ where
     {
         let dynamics = &problem.dynamics;
         // The finiteness check runs where the matrices were just written (in cache, in parallel).
-        let bad = min_over_pair(pool, &mut lq.a, &mut lq.b, |i, a, b| {
-            dynamics.sensitivities(i, &x[i], &u[i], a, b);
+        let stage = |i: usize, ((a, b), t): ((&mut SMatrix<f64, NX, NX>, &mut _), &mut bool)| {
+            *t = dynamics.sensitivities_factored(i, &x[i], &u[i], a, b);
             (!all_finite(a) || !all_finite(b)).then_some(i)
-        });
+        };
+        let (a, b, t) = (&mut lq.a, &mut lq.b, &mut lq.b_through_a);
+        let bad = match pool {
+            Some(pool) => pool.install(|| {
+                let models = a.par_iter_mut().zip(b.par_iter_mut()).zip(t.par_iter_mut());
+                models.enumerate().filter_map(|(i, m)| stage(i, m)).min()
+            }),
+            None => {
+                let models = a.iter_mut().zip(b.iter_mut()).zip(t.iter_mut());
+                models.enumerate().filter_map(|(i, m)| stage(i, m)).min()
+            }
+        };
         if let Some(stage) = bad {
             return Err(SolverError::NonFiniteRollout {
                 iteration: k,
@@ -1533,6 +1545,7 @@ struct Block<'a, const NX: usize, const NU: usize> {
     lo: usize,
     a: &'a mut [SMatrix<f64, NX, NX>],
     b: &'a mut [SMatrix<f64, NX, NU>],
+    t: &'a mut [bool],
     m: &'a mut [StageQuadratic<NX, NU>],
     h: BlockHessians<'a, NX, NU>,
 }
@@ -1595,15 +1608,16 @@ where
     // Linearises a block (sequentially: blocks are the unit of parallelism); its first error.
     let linearise = |blk: &mut Block<'_, NX, NU>| {
         let mut first = None;
-        for (j, ((a, b), m)) in blk
+        for (j, (((a, b), t), m)) in blk
             .a
             .iter_mut()
             .zip(blk.b.iter_mut())
+            .zip(blk.t.iter_mut())
             .zip(blk.m.iter_mut())
             .enumerate()
         {
             let i = blk.lo + j;
-            dynamics.sensitivities(i, &x[i], &u[i], a, b);
+            *t = dynamics.sensitivities_factored(i, &x[i], &u[i], a, b);
             let e = if !all_finite(a) || !all_finite(b) {
                 Some(LinearisationError::Sensitivities(i))
             } else {
@@ -1624,6 +1638,7 @@ where
             let models = StageModels {
                 a: &blk.a[j],
                 b: &blk.b[j],
+                b_through_a: blk.t[j],
                 d: &d[i],
                 cost: &blk.m[j],
                 hess: blk.h.at(j),
@@ -1638,6 +1653,7 @@ where
     let LqProblem {
         a,
         b,
+        b_through_a,
         d,
         stage,
         hessian,
@@ -1649,6 +1665,7 @@ where
     let blocks = (s1 - s0).div_ceil(PIPELINE_BLOCK);
     let mut queue = Vec::with_capacity(blocks);
     let (mut a, mut b, mut m) = (&mut a[s0..s1], &mut b[s0..s1], &mut stage[s0..s1]);
+    let mut t = &mut b_through_a[s0..s1];
     let mut h = match hessian {
         StageHessians::Shared(h) => BlockHessians::Shared(&**h),
         StageHessians::PerStage(v) => BlockHessians::PerStage(&mut v[s0..s1]),
@@ -1660,16 +1677,18 @@ where
         let at = lo - s0;
         let (a_rest, a_blk) = std::mem::take(&mut a).split_at_mut(at);
         let (b_rest, b_blk) = std::mem::take(&mut b).split_at_mut(at);
+        let (t_rest, t_blk) = std::mem::take(&mut t).split_at_mut(at);
         let (m_rest, m_blk) = std::mem::take(&mut m).split_at_mut(at);
         let (h_rest, h_blk) = h.split_at(at);
         queue.push(Block {
             lo,
             a: a_blk,
             b: b_blk,
+            t: t_blk,
             m: m_blk,
             h: h_blk,
         });
-        (a, b, m, h, hi) = (a_rest, b_rest, m_rest, h_rest, lo);
+        (a, b, t, m, h, hi) = (a_rest, b_rest, t_rest, m_rest, h_rest, lo);
     }
     let Some(pool) = pool else {
         // One thread: each block is swept right after it is linearised, while its models are still

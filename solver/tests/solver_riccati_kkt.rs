@@ -1,5 +1,6 @@
 //! The Riccati recursion with defects solves the LQ subproblem exactly: its forward sweep equals a dense
-//! KKT solve of the same problem (random problems with defects, several sizes, 1e-9 relative).
+//! KKT solve of the same problem (random problems with defects, several sizes, 1e-9 relative), with
+//! B_n given directly or as G_n with B_n = A_n G_n.
 
 mod common;
 
@@ -8,8 +9,20 @@ use gnms_solver::lq::{backward_sweep, forward_sweep, LqSolution};
 use nalgebra::SVector;
 
 fn check<const NX: usize, const NU: usize>(stages: usize, seed: u64) {
+    check_forms::<NX, NU>(stages, seed, false);
+    check_forms::<NX, NU>(stages, seed, true);
+}
+
+/// With `factored`, every other stage's `b` is read as G_n with B_n = A_n G_n (the backward-Euler
+/// form); the dense KKT system is built from the B_n that means.
+fn check_forms<const NX: usize, const NU: usize>(stages: usize, seed: u64, factored: bool) {
     let mut rng = Rng(seed);
-    let p = random_lq::<NX, NU>(&mut rng, stages);
+    let mut p = random_lq::<NX, NU>(&mut rng, stages);
+    if factored {
+        for (n, t) in p.b_through_a.iter_mut().enumerate() {
+            *t = n % 2 == 0;
+        }
+    }
     let mut sol = LqSolution::zeros(stages);
     backward_sweep(&p, &mut sol).unwrap();
     assert_eq!(
@@ -22,7 +35,7 @@ fn check<const NX: usize, const NU: usize>(stages: usize, seed: u64) {
     let eu = rel_diff(&sol.du, &du);
     assert!(
         ex < 1e-9 && eu < 1e-9,
-        "NX={NX} NU={NU} N={stages}: dx err {ex:e}, du err {eu:e}"
+        "NX={NX} NU={NU} N={stages} factored {factored}: dx err {ex:e}, du err {eu:e}"
     );
     // The defects are really active: the solution is not the zero one.
     assert!(dx.iter().map(|v| v.norm()).sum::<f64>() > 1e-3);
@@ -37,6 +50,7 @@ fn riccati_equals_dense_kkt_on_random_problems_with_defects() {
     check::<4, 4>(8, 5);
     check::<6, 3>(25, 6);
     check::<5, 7>(6, 7);
+    check::<36, 12>(6, 8);
 }
 
 #[test]

@@ -215,7 +215,7 @@ fn reference_stage<const NX: usize, const NU: usize>(
     SMatrix<f64, NU, NX>,
     bool,
 ) {
-    let (a, b, d, c, ch) = (&p.a[0], &p.b[0], &p.d[0], &p.stage[0], p.hessian.at(0));
+    let (a, b, d, c, ch) = (&p.a[0], &p.input(0), &p.d[0], &p.stage[0], p.hessian.at(0));
     let s_next = p.terminal.hess_xx;
     let sv_next = p.terminal.q_x + s_next * d;
     let bt_s = b.transpose() * s_next;
@@ -240,6 +240,7 @@ fn check_stage<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, expect_s
     let inp = StageInput {
         a: &p.a[0],
         b: &p.b[0],
+        b_through_a: p.b_through_a[0],
         d: &p.d[0],
         cost: &p.stage[0],
         hess: p.hessian.at(0),
@@ -266,12 +267,21 @@ fn check_stage<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, expect_s
     }
 }
 
+/// The stage on `p` as given and with its B read as G (B = A G, the backward-Euler form).
+fn check_stage_both_forms<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, shift: bool) {
+    check_stage(p, shift);
+    let mut f = p.clone();
+    f.b_through_a[0] = true;
+    check_stage(&f, shift);
+}
+
 #[test]
 fn riccati_stage_matches_the_nalgebra_recursion() {
     let mut rng = Rng(17);
-    check_stage(&one_stage::<36, 12>(&mut rng), false);
-    check_stage(&one_stage::<7, 3>(&mut rng), false);
-    check_stage(&one_stage::<1, 1>(&mut rng), false);
+    check_stage_both_forms(&one_stage::<36, 12>(&mut rng), false);
+    check_stage_both_forms(&one_stage::<7, 3>(&mut rng), false);
+    check_stage_both_forms(&one_stage::<1, 1>(&mut rng), false);
+    check_stage_both_forms(&one_stage::<30, 8>(&mut rng), false);
 }
 
 #[test]
@@ -282,12 +292,13 @@ fn riccati_stage_regularises_like_lq_and_rejects_non_finite_h() {
     p.b[0].fill(0.0);
     p.hessian.at_mut(0).hess_uu = -SMatrix::identity() * 1e-6;
     p.hessian.at_mut(0).hess_uu[(0, 0)] = 1.0;
-    check_stage(&p, true);
+    check_stage_both_forms(&p, true);
 
     p.hessian.at_mut(0).hess_uu[(3, 3)] = f64::INFINITY;
     let inp = StageInput {
         a: &p.a[0],
         b: &p.b[0],
+        b_through_a: p.b_through_a[0],
         d: &p.d[0],
         cost: &p.stage[0],
         hess: p.hessian.at(0),
@@ -318,6 +329,7 @@ fn a_reused_stage_workspace_gives_the_result_of_a_fresh_one() {
         let inp = StageInput {
             a: &p.a[0],
             b: &p.b[0],
+            b_through_a: p.b_through_a[0],
             d: &p.d[0],
             cost: &p.stage[0],
             hess: p.hessian.at(0),
@@ -339,15 +351,25 @@ fn a_reused_stage_workspace_gives_the_result_of_a_fresh_one() {
         .unwrap();
         (s, sv, ff, gain, shifted)
     };
+    // Both forms of B after both forms: the factored form keeps Y = A'S'A in S's storage.
+    let forms = |p: &LqProblem<36, 12>| {
+        let mut f = p.clone();
+        f.b_through_a[0] = true;
+        [p.clone(), f]
+    };
     for isa in VARIANTS {
-        let mut work = Box::<StageWork<36, 12>>::default();
-        assert!(
-            run(&first, isa, Some(&mut work)).4,
-            "{isa:?}: the first stage is shifted"
-        );
-        let reused = run(&second, isa, Some(&mut work));
-        let fresh = run(&second, isa, None);
-        assert_eq!(reused, fresh, "{isa:?}");
+        for first in forms(&first) {
+            for second in forms(&second) {
+                let mut work = Box::<StageWork<36, 12>>::default();
+                assert!(
+                    run(&first, isa, Some(&mut work)).4,
+                    "{isa:?}: the first stage is shifted"
+                );
+                let reused = run(&second, isa, Some(&mut work));
+                let fresh = run(&second, isa, None);
+                assert_eq!(reused, fresh, "{isa:?}");
+            }
+        }
     }
 }
 

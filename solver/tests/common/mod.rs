@@ -115,13 +115,14 @@ pub fn dense_kkt<const NX: usize, const NU: usize>(
     }
     for k in 0..n {
         let r0 = (k + 1) * NX;
+        let b = p.input(k);
         for i in 0..NX {
             put(r0 + i, xi(k + 1) + i, 1.0);
             for j in 0..NX {
                 put(r0 + i, xi(k) + j, -p.a[k][(i, j)]);
             }
             for j in 0..NU {
-                put(r0 + i, ui(k) + j, -p.b[k][(i, j)]);
+                put(r0 + i, ui(k) + j, -b[(i, j)]);
             }
         }
     }
