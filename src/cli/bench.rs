@@ -583,32 +583,49 @@ pub fn run(args: BenchArgs) -> CliResult {
     let mut per_stage_min_us = BTreeMap::new();
     let mut per_stage_cpu_1t_us = BTreeMap::new();
     let mut memory_per_stage_bytes = 0.0;
-    for &n in horizons {
-        let reps = match (n, quick) {
+    let reps = |n: usize| -> usize {
+        match (n, quick) {
             (n, _) if n >= 5000 => 5,
             (n, true) if n >= 1000 => 5,
             (_, true) => 15,
             (n, false) if n >= 1000 => 15,
             (_, false) => 60,
-        };
-        let mut b = solver(n, scaling, 2, true)?;
+        }
+    };
+    // The horizons take turns, a fifth of each one's samples per round, so that a drift of the
+    // host's speed (20 % within half an hour here) reaches all of them alike instead of showing
+    // as a spread. Each turn starts with an untimed iteration: the other horizons have just
+    // evicted this one's data from the caches.
+    const ROUNDS: usize = 5;
+    let mut solvers = Vec::new();
+    for &n in horizons {
+        let b = solver(n, scaling, 2, true)?;
         memory_per_stage_bytes =
             (b.0.heap_bytes() + b.0.problem().cost.heap_bytes()) as f64 / n as f64;
-        first_iteration(&mut b)?;
-        let recs: Vec<IterationRecord> = (0..reps)
-            .map(|_| first_iteration(&mut b))
-            .collect::<Result<_, _>>()?;
+        solvers.push(b);
+    }
+    let mut recs: Vec<Vec<IterationRecord>> = horizons.iter().map(|_| Vec::new()).collect();
+    for _ in 0..ROUNDS {
+        for ((&n, b), recs) in horizons.iter().zip(&mut solvers).zip(&mut recs) {
+            first_iteration(b)?;
+            for _ in 0..reps(n).div_ceil(ROUNDS) {
+                recs.push(first_iteration(b)?);
+            }
+        }
+    }
+    drop(solvers);
+    for (&n, recs) in horizons.iter().zip(&recs) {
         let t: Vec<f64> = recs.iter().map(|r| r.time_ms * 1e3 / n as f64).collect();
         per_stage_us.insert(n, quantile(&t, 0.5));
         per_stage_min_us.insert(n, quantile(&t, 0.0));
-        per_stage_samples.insert(n, reps);
-        per_stage_trials.insert(n, phases(&recs).trials);
-        drop(b);
+        per_stage_samples.insert(n, recs.len());
+        per_stage_trials.insert(n, phases(recs).trials);
         // CPU time of the same iterations on one thread (no pool, so no idle spinning counted):
         // what the machine's load cannot stretch.
         let mut b = solver(n, scaling, 1, true)?;
         first_iteration(&mut b)?;
         let mut cpu = 0u64;
+        let reps = reps(n);
         for _ in 0..reps {
             b.0.initialize(&b.1)?;
             let c0 = thread_cpu_ns();
