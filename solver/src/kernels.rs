@@ -132,10 +132,11 @@ trait Terms<const M: usize> {
     );
 }
 
-/// A (M x K, column-major) and Bop.
-struct One<'a, const M: usize, const K: usize, R: Right>(&'a [[f64; M]; K], &'a R);
-/// -A Bop.
-struct Minus<'a, const M: usize, const K: usize, R: Right>(&'a [[f64; M]; K], &'a R);
+/// A (M x K, column-major) and Bop; with `SUB`, minus their product.
+struct One<'a, const M: usize, const K: usize, R: Right, const SUB: bool>(
+    &'a [[f64; M]; K],
+    &'a R,
+);
 /// A Bop - A2 Bop2.
 struct MinusSecond<'a, const M: usize, const K: usize, const K2: usize, R: Right, R2: Right>(
     &'a [[f64; M]; K],
@@ -176,7 +177,7 @@ fn accumulate_one<
     }
 }
 
-impl<const M: usize, const K: usize, R: Right> Terms<M> for One<'_, M, K, R> {
+impl<const M: usize, const K: usize, R: Right, const SUB: bool> Terms<M> for One<'_, M, K, R, SUB> {
     #[inline(always)]
     fn accumulate<const MR: usize, const NR: usize, const FMA: bool>(
         &self,
@@ -184,19 +185,7 @@ impl<const M: usize, const K: usize, R: Right> Terms<M> for One<'_, M, K, R> {
         i0: usize,
         j0: usize,
     ) {
-        accumulate_one::<M, K, MR, NR, FMA, false>(self.0, self.1, acc, i0, j0)
-    }
-}
-
-impl<const M: usize, const K: usize, R: Right> Terms<M> for Minus<'_, M, K, R> {
-    #[inline(always)]
-    fn accumulate<const MR: usize, const NR: usize, const FMA: bool>(
-        &self,
-        acc: &mut [[f64; MR]; NR],
-        i0: usize,
-        j0: usize,
-    ) {
-        accumulate_one::<M, K, MR, NR, FMA, true>(self.0, self.1, acc, i0, j0)
+        accumulate_one::<M, K, MR, NR, FMA, SUB>(self.0, self.1, acc, i0, j0)
     }
 }
 
@@ -362,7 +351,7 @@ fn product<const M: usize, const K: usize, const N: usize, const W: usize, const
     accum: Accum,
     upper: bool,
 ) {
-    product_t::<M, N, W, FMA>(&One(a, b), c, accum, upper)
+    product_t::<M, N, W, FMA>(&One::<M, K, _, false>(a, b), c, accum, upper)
 }
 
 /// [`product`] on any terms.
@@ -803,7 +792,7 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     *svo = c.q_x.data.0[0];
     if inp.b_through_a {
         // S holds Y already: Q - Zn Zn' added on the upper triangle in one pass.
-        let terms = Plus(q, Minus(&zn.0, &Transposed(&zn.0)));
+        let terms = Plus(q, One::<NX, NU, _, true>(&zn.0, &Transposed(&zn.0)));
         product_t::<NX, NX, W, FMA>(&terms, s, Accum::Add, true);
         for (o, v) in svo.iter_mut().zip(&atsv.0) {
             *o += v;
