@@ -62,11 +62,11 @@ pub struct FunctionStats {
     /// Size of the workspace carrying values between pieces (slots are reused once their last reader
     /// has run).
     pub workspace: usize,
-    /// Jacobian columns finished by the emitted solve kernel ([`SolvePlan`]; 0 without one).
+    /// Jacobian columns finished by the emitted solve kernel (`SolvePlan`; 0 without one).
     pub solve_columns: usize,
     /// Statements of that kernel for one column (the FMA instance runs them on four columns at once).
     pub solve_statements: usize,
-    /// Inputs whose sine and cosine come from one batched `sin_cos` call at the start ([`function`]).
+    /// Inputs whose sine and cosine come from one batched `sin_cos` call at the start (`function`).
     pub trig_inputs: usize,
 }
 

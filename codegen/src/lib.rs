@@ -1,7 +1,7 @@
 //! Code generation for gnms: generic dynamics, the tracer, the emitter and the `Builder`.
 //!
 //! The path of a model: [`GenericModel::eval`] written once over `T: Scalar` -> traced on
-//! [`trace::Tracer`] and on num-dual duals over it ([`derive`]) -> one simplified expression graph for f,
+//! [`trace::Tracer`] and on num-dual duals over it ([`derive`](mod@derive)) -> one simplified expression graph for f,
 //! A_c and B_c -> straight-line Rust (the emitter, driven by [`Builder`]) implementing the solver's
 //! `ContinuousModel`.
 

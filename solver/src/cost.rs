@@ -316,7 +316,7 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticTrackingCost<NX
         }
     }
 
-    /// Equal weights at every stage (held once, see [`StageWeights`]).
+    /// Equal weights at every stage (held once, see `StageWeights`).
     fn constant_hessian(&self) -> bool {
         self.q.is_constant() && self.r.is_constant()
     }

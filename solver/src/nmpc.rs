@@ -192,7 +192,7 @@ impl CycleTimes {
     }
 }
 
-/// The policy of one cycle: u_n(x) = u_ff[n] + gain[n] (x - x_ref[n]) for the stages n of the horizon
+/// The policy of one cycle: `u_n(x) = u_ff[n] + gain[n] (x - x_ref[n])` for the stages n of the horizon
 /// that starts at absolute stage `start_stage` (the number of stages the loop has shifted since
 /// [`Nmpc::warm_start`]). x_ref has N + 1 entries, the others N.
 #[derive(Debug, Clone, Copy)]

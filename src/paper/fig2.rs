@@ -17,7 +17,7 @@ use super::common::{status_name, write_json, PaperError, PaperResult};
 /// The runs of [`solve_scalar`], in the order of the variants.
 pub struct ScalarRuns {
     pub results: Vec<SolveResult<1, 1>>,
-    /// Eq. (16) against the same variant iterated [`REFERENCE_ITERATIONS`] times with zero tolerances.
+    /// Eq. (16) against the same variant iterated `REFERENCE_ITERATIONS` times with zero tolerances.
     pub eq16: Vec<Option<f64>>,
 }
 

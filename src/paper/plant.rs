@@ -12,10 +12,11 @@
 //! in this process, so the controller's times are not disturbed by the plant simulation; only the
 //! simulated clock couples them.
 //!
-//! The low-level controller runs at the control tick (1 ms): u(t) = u_ff[n] + L[n] (x(t) - x_ref(t)) with
-//! n the policy stage containing t and x_ref linearly interpolated inside the stage (the state layout is
-//! Euler angles, so interpolation is meaningful); the torque is held over the tick, during which the
-//! plant takes `substeps` RK4 steps.
+//! The low-level controller runs at the control tick (1 ms):
+//! `u(t) = u_ff[n] + L[n] (x(t) - x_ref(t))` with n the policy stage containing t and x_ref
+//! linearly interpolated inside the stage (the state layout is Euler angles, so interpolation is
+//! meaningful); the torque is held over the tick, during which the plant takes `substeps` RK4
+//! steps.
 
 use super::trot::{Control, RobotDynamics, State, TrotError, NU, NX};
 use gnms_solver::{ContinuousModel, DiscreteDynamics, Nmpc, NmpcError, OwnedPolicy, RecedingCost};

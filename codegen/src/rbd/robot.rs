@@ -417,7 +417,7 @@ impl Robot {
 
     /// [`Robot::eval_jacobians_with`] up to the solves with the mass matrix: `f` is final, and so
     /// are the position rows of `A_c` and `B_c`; their velocity rows hold `dID/dx_j` and `-B e_k`,
-    /// which solving with the unit-diagonal factor of `M` in the workspace ([`unit_diagonal`]) and
+    /// which solving with the unit-diagonal factor of `M` in the workspace (`unit_diagonal`) and
     /// the negated diagonal `-D^-2` maps to the Jacobian (see [`GenericModel::eval_jacobian_rhs`]).
     pub fn eval_jacobian_rhs_with<T: Scalar>(
         &self,

@@ -1,7 +1,7 @@
 //! The tracing scalar: run generic code on [`Tracer`] and get the expression graph it computed.
 //!
 //! A [`Tracer`] is a `Copy` handle (a node number plus the value at the trace point); the graph itself
-//! lives in a thread-local [`Recorder`](graph::Recorder) that [`trace`] opens and closes. Because the
+//! lives in a thread-local `Recorder` that [`trace`] opens and closes. Because the
 //! tracer implements `num_dual::DualNum<Primitive = f64>`, it is a [`Scalar`](crate::Scalar): generic
 //! models run on it directly (giving f) and on num-dual duals *over* it (giving the Jacobian columns as
 //! expressions in the same graph).
