@@ -657,15 +657,14 @@ pub(crate) fn function(
         },
         _ => None,
     };
-    let mut trig_inputs: Vec<u32> = (0..nodes.len())
-        .filter_map(|i| batched(i).map(|(_, k)| k))
-        .collect();
+    let batch: Vec<Option<(Unary, u32)>> = (0..nodes.len()).map(batched).collect();
+    let mut trig_inputs: Vec<u32> = batch.iter().flatten().map(|&(_, k)| k).collect();
     trig_inputs.sort_unstable();
     trig_inputs.dedup();
     let mut trig_of = vec![usize::MAX; nodes.len()];
     let (mut any_sin, mut any_cos) = (false, false);
-    for (i, slot) in trig_of.iter_mut().enumerate() {
-        if let Some((op, k)) = batched(i) {
+    for (slot, b) in trig_of.iter_mut().zip(&batch) {
+        if let Some((op, k)) = *b {
             *slot = trig_inputs.partition_point(|&j| j < k);
             any_sin |= op == Unary::Sin;
             any_cos |= op == Unary::Cos;
