@@ -132,10 +132,12 @@ trait Terms<const M: usize> {
     );
 }
 
-/// A (M x K, column-major) and Bop; with `SUB`, minus their product.
+/// A (M x K, column-major) and Bop from inner index `.2` on (the terms before it are known to be
+/// zero, e.g. the position rows of G = dt B_c); with `SUB`, minus their product.
 struct One<'a, const M: usize, const K: usize, R: Right, const SUB: bool>(
     &'a [[f64; M]; K],
     &'a R,
+    usize,
 );
 /// A Bop - A2 Bop2.
 struct MinusSecond<'a, const M: usize, const K: usize, const K2: usize, R: Right, R2: Right>(
@@ -145,8 +147,9 @@ struct MinusSecond<'a, const M: usize, const K: usize, const K2: usize, R: Right
     &'a R2,
 );
 
-/// The K loop of a register block: per k, MR contiguous entries of column k of A (MR / width
-/// vector loads), NR broadcast entries of Bop, MR * NR / width FMAs (negated operand for `SUB`).
+/// The K loop of a register block from k = `from` on: per k, MR contiguous entries of column k of A
+/// (MR / width vector loads), NR broadcast entries of Bop, MR * NR / width FMAs (negated operand for
+/// `SUB`).
 #[inline(always)]
 fn accumulate_one<
     const M: usize,
@@ -161,8 +164,9 @@ fn accumulate_one<
     acc: &mut [[f64; MR]; NR],
     i0: usize,
     j0: usize,
+    from: usize,
 ) {
-    for (p, col) in a.iter().enumerate() {
+    for (p, col) in a.iter().enumerate().skip(from) {
         let col: &[f64; MR] = col[i0..i0 + MR].try_into().unwrap();
         for (jj, accj) in acc.iter_mut().enumerate() {
             let bv = if SUB {
@@ -185,7 +189,7 @@ impl<const M: usize, const K: usize, R: Right, const SUB: bool> Terms<M> for One
         i0: usize,
         j0: usize,
     ) {
-        accumulate_one::<M, K, MR, NR, FMA, SUB>(self.0, self.1, acc, i0, j0)
+        accumulate_one::<M, K, MR, NR, FMA, SUB>(self.0, self.1, acc, i0, j0, self.2)
     }
 }
 
@@ -221,8 +225,8 @@ impl<const M: usize, const K: usize, const K2: usize, R: Right, R2: Right> Terms
         i0: usize,
         j0: usize,
     ) {
-        accumulate_one::<M, K, MR, NR, FMA, false>(self.0, self.1, acc, i0, j0);
-        accumulate_one::<M, K2, MR, NR, FMA, true>(self.2, self.3, acc, i0, j0);
+        accumulate_one::<M, K, MR, NR, FMA, false>(self.0, self.1, acc, i0, j0, 0);
+        accumulate_one::<M, K2, MR, NR, FMA, true>(self.2, self.3, acc, i0, j0, 0);
     }
 }
 
@@ -351,7 +355,7 @@ fn product<const M: usize, const K: usize, const N: usize, const W: usize, const
     accum: Accum,
     upper: bool,
 ) {
-    product_t::<M, N, W, FMA>(&One::<M, K, _, false>(a, b), c, accum, upper)
+    product_t::<M, N, W, FMA>(&One::<M, K, _, false>(a, b, 0), c, accum, upper)
 }
 
 /// [`product`] on any terms.
@@ -433,6 +437,16 @@ fn sym_mirror_upper<const N: usize>(c: &mut [[f64; N]; N], q: &[[f64; N]; N]) {
     mirror_upper(c);
 }
 
+/// How many leading rows of a column-major matrix are exactly zero in every column (a NaN is not
+/// zero, so it is never skipped).
+#[inline(always)]
+fn leading_zero_rows<const R: usize, const C: usize>(m: &[[f64; R]; C]) -> usize {
+    m.iter()
+        .map(|col| col.iter().position(|v| *v != 0.0).unwrap_or(R))
+        .min()
+        .unwrap_or(R)
+}
+
 /// Copies the upper triangle of a square matrix onto its lower triangle.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // c[j][i] = c[i][j]: both index orders are needed
@@ -463,11 +477,23 @@ fn gemv<const M: usize, const N: usize, const FMA: bool>(
     y: &mut [f64; M],
     accum: Accum,
 ) {
+    gemv_from::<M, N, FMA>(a, x, y, accum, 0)
+}
+
+/// [`gemv`] over the columns of A from `from` on (the others known to be multiplied by zero).
+#[inline(always)]
+fn gemv_from<const M: usize, const N: usize, const FMA: bool>(
+    a: &[[f64; M]; N],
+    x: &[f64; N],
+    y: &mut [f64; M],
+    accum: Accum,
+    from: usize,
+) {
     if accum == Accum::Set {
         *y = [0.0; M];
     }
     let sign = if accum == Accum::Sub { -1.0 } else { 1.0 };
-    for (col, xv) in a.iter().zip(x) {
+    for (col, xv) in a.iter().zip(x).skip(from) {
         let xv = sign * *xv;
         for i in 0..M {
             y[i] = madd::<FMA>(col[i], xv, y[i]);
@@ -705,7 +731,8 @@ pub struct NonFiniteH;
 /// With B = A G (`b_through_a`), Y = A'PA is formed first (upper triangle, mirrored, in S's
 /// storage), A'PB = Y G and B'PB = G'(Y G), and S = Y + Q - Zn Zn' adds to it: the NX x NX x NU
 /// product S'B drops out, a symmetric mirror comes in (6.03 against 6.26 us per stage at 36 / 12,
-/// min of 400 alternated sweeps).
+/// min of 400 alternated sweeps). G's leading zero rows (HyQ's 18 position rows) are skipped in
+/// Y G, G'(Y G) and G'(A' sv): 5.96-6.04 against 6.26-6.36 us for the same sweep with G dense.
 #[inline(always)]
 fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>(
     work: &mut StageWork<NX, NU>,
@@ -745,12 +772,20 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     // A' sv, when B = A G already needed for h.
     let mut atsv = Line([0.0; NX]);
     let s = &mut out.s.data.0;
+    // G's leading zero rows (a mechanical model's position rows: q' does not depend on u) add
+    // nothing to Y G, G'(Y G) and G'(A' sv), so those products start after them.
+    let zero = if inp.b_through_a {
+        leading_zero_rows(b)
+    } else {
+        0
+    };
     if inp.b_through_a {
         // Y = A'PA (symmetric) in S's storage, PB := Y G = A'S'B, G' = P' + PB, H = sym(R + G'PB),
         // h = q_u + G'(A' sv): B'S'B = G'A'S'A G, and Y is the S-update's term anyway.
         product::<NX, NX, NX, W, FMA>(&at.0, &Plain(&pa.0), s, Accum::Set, true);
         mirror_upper(s);
-        product::<NX, NX, NU, W, FMA>(s, &Plain(b), &mut pb.0, Accum::Set, false);
+        let yg = One::<NX, NX, _, false>(s, &Plain(b), zero);
+        product_t::<NX, NU, W, FMA>(&yg, &mut pb.0, Accum::Set, false);
         transpose_into(b, &mut bt.0);
         for (gj, pj) in gt.0.iter_mut().zip(&pb.0) {
             for (g, p) in gj.iter_mut().zip(pj) {
@@ -758,7 +793,7 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
             }
         }
         gemv::<NX, NX, FMA>(&at.0, &sv.0, &mut atsv.0, Accum::Set);
-        gemv::<NU, NX, FMA>(&bt.0, &atsv.0, &mut h.0, Accum::Add);
+        gemv_from::<NU, NX, FMA>(&bt.0, &atsv.0, &mut h.0, Accum::Add, zero);
     } else {
         // PB = S'B, G' = P' + A'PB, H = sym(R + B'PB), h = q_u + B' sv.
         product::<NX, NX, NU, W, FMA>(s_next, &Plain(b), &mut pb.0, Accum::Set, false);
@@ -766,7 +801,8 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
         product::<NX, NX, NU, W, FMA>(&at.0, &Plain(&pb.0), &mut gt.0, Accum::Add, false);
         gemv::<NU, NX, FMA>(&bt.0, &sv.0, &mut h.0, Accum::Add);
     }
-    product::<NU, NX, NU, W, FMA>(&bt.0, &Plain(&pb.0), &mut hb.0, Accum::Add, false);
+    let gyg = One::<NU, NX, _, false>(&bt.0, &Plain(&pb.0), zero);
+    product_t::<NU, NU, W, FMA>(&gyg, &mut hb.0, Accum::Add, false);
     for j in 0..NU {
         for i in 0..NU {
             hm.0[j][i] = 0.5 * (hb.0[j][i] + hb.0[i][j]);
@@ -792,7 +828,7 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     *svo = c.q_x.data.0[0];
     if inp.b_through_a {
         // S holds Y already: Q - Zn Zn' added on the upper triangle in one pass.
-        let terms = Plus(q, One::<NX, NU, _, true>(&zn.0, &Transposed(&zn.0)));
+        let terms = Plus(q, One::<NX, NU, _, true>(&zn.0, &Transposed(&zn.0), 0));
         product_t::<NX, NX, W, FMA>(&terms, s, Accum::Add, true);
         for (o, v) in svo.iter_mut().zip(&atsv.0) {
             *o += v;

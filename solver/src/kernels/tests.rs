@@ -275,6 +275,17 @@ fn check_stage_both_forms<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU
     check_stage(&f, shift);
 }
 
+/// `p` with the first `rows` rows of its B zero, as G = dt B_c of a mechanical model (q' does not
+/// depend on u), which the factored stage skips.
+fn with_zero_leading_rows<const NX: usize, const NU: usize>(
+    p: &LqProblem<NX, NU>,
+    rows: usize,
+) -> LqProblem<NX, NU> {
+    let mut z = p.clone();
+    z.b[0].rows_mut(0, rows).fill(0.0);
+    z
+}
+
 #[test]
 fn riccati_stage_matches_the_nalgebra_recursion() {
     let mut rng = Rng(17);
@@ -282,6 +293,51 @@ fn riccati_stage_matches_the_nalgebra_recursion() {
     check_stage_both_forms(&one_stage::<7, 3>(&mut rng), false);
     check_stage_both_forms(&one_stage::<1, 1>(&mut rng), false);
     check_stage_both_forms(&one_stage::<30, 8>(&mut rng), false);
+    check_stage_both_forms(
+        &with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), 18),
+        false,
+    );
+    check_stage_both_forms(
+        &with_zero_leading_rows(&one_stage::<7, 3>(&mut rng), 3),
+        false,
+    );
+    // Zero rows only up to where one column has an entry: the skip stops at the first non-zero.
+    let mut p = with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), 18);
+    p.b[0][(9, 11)] = 0.25;
+    check_stage_both_forms(&p, false);
+}
+
+#[test]
+fn a_nan_among_the_zero_rows_of_g_is_not_skipped() {
+    let mut rng = Rng(29);
+    let mut p = with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), 18);
+    p.b[0][(5, 2)] = f64::NAN;
+    p.b_through_a[0] = true;
+    let inp = StageInput {
+        a: &p.a[0],
+        b: &p.b[0],
+        b_through_a: true,
+        d: &p.d[0],
+        cost: &p.stage[0],
+        hess: p.hessian.at(0),
+        s_next: &p.terminal.hess_xx,
+        sv_next: &p.terminal.q_x,
+    };
+    for isa in VARIANTS {
+        let (mut s, mut sv) = (SMatrix::zeros(), SVector::zeros());
+        let (mut ff, mut gain) = (SVector::zeros(), SMatrix::zeros());
+        let out = StageOutput {
+            s: &mut s,
+            sv: &mut sv,
+            ff: &mut ff,
+            gain: &mut gain,
+        };
+        assert_eq!(
+            riccati_stage_with(isa, &inp, out),
+            Err(NonFiniteH),
+            "{isa:?}"
+        );
+    }
 }
 
 #[test]
