@@ -43,6 +43,11 @@ pub enum Integrator {
 /// debug info crashes LLVM.
 pub const DEFAULT_SPLIT: usize = 2000;
 
+/// States per call of an emitted model's `f_jac_block` in its `ContinuousModel::f_jac_block`: the
+/// solver hands over blocks of 4 stages (its linearisation pipeline's block). HyQ's f_jac took 4.5 us
+/// per state in blocks of 4 and 4.3 in blocks of 8, against 6.2 one by one.
+const F_JAC_BLOCK: usize = 4;
+
 /// Why generation failed.
 #[derive(Debug, thiserror::Error)]
 pub enum BuildError {
@@ -426,6 +431,7 @@ impl<'a> Builder<'a> {
             &[Block::F],
             self.split,
             None,
+            false,
         );
         let (f_jac_items, f_jac_stats) = emit::function(
             "f_jac",
@@ -439,6 +445,7 @@ impl<'a> Builder<'a> {
             },
             self.split,
             plan.as_ref(),
+            true,
         );
         let nxl = Literal::usize_unsuffixed(nx);
         let nul = Literal::usize_unsuffixed(nu);
@@ -447,6 +454,37 @@ impl<'a> Builder<'a> {
             quote! {
                 fn positions(&self) -> usize {
                     #p
+                }
+            }
+        });
+        // Blocks of stages through the piece-major `f_jac_block` (the rest of a block one by one).
+        let f_jac_block_fn = f_jac_stats.block.then(|| {
+            let k = Literal::usize_unsuffixed(F_JAC_BLOCK);
+            quote! {
+                fn f_jac_block(
+                    &self,
+                    x: &[::nalgebra::SVector<f64, #nxl>],
+                    u: &[::nalgebra::SVector<f64, #nul>],
+                    a_c: &mut [::nalgebra::SMatrix<f64, #nxl, #nxl>],
+                    b_c: &mut [::nalgebra::SMatrix<f64, #nxl, #nul>],
+                ) {
+                    let (xk, x_rest) = x.as_chunks::<#k>();
+                    let (uk, u_rest) = u.as_chunks::<#k>();
+                    let (ak, a_rest) = a_c.as_chunks_mut::<#k>();
+                    let (bk, b_rest) = b_c.as_chunks_mut::<#k>();
+                    let mut xdot = [[0.0f64; #nxl]; #k];
+                    for (((x, u), a), b) in xk.iter().zip(uk).zip(ak).zip(bk) {
+                        f_jac_block(
+                            x.each_ref().map(|v| &v.data.0[0]),
+                            u.each_ref().map(|v| &v.data.0[0]),
+                            xdot.each_mut(),
+                            a.each_mut().map(|m| &mut m.data.0),
+                            b.each_mut().map(|m| &mut m.data.0),
+                        );
+                    }
+                    for (((x, u), a), b) in x_rest.iter().zip(u_rest).zip(a_rest).zip(b_rest) {
+                        self.f_jac(x, u, a, b);
+                    }
                 }
             }
         });
@@ -460,6 +498,7 @@ impl<'a> Builder<'a> {
                 &[Block::A, Block::B],
                 self.split,
                 None,
+                false,
             );
             (items, Some(stats))
         } else {
@@ -539,6 +578,8 @@ impl<'a> Builder<'a> {
                     f_jac(&x.data.0[0], &u.data.0[0], &mut xdot.data.0[0], &mut a_c.data.0, &mut b_c.data.0);
                     xdot
                 }
+
+                #f_jac_block_fn
 
                 #positions_fn
             }

@@ -50,6 +50,16 @@ impl Block {
     }
 }
 
+/// The block entry's parameter for a block: K references, one per input.
+fn block_param(b: Block) -> Ident {
+    match b {
+        Block::F => format_ident!("xdots"),
+        Block::A => format_ident!("a_s"),
+        Block::B => format_ident!("b_s"),
+        Block::Factor => format_ident!("facs"),
+    }
+}
+
 /// Size figures of one emitted function (for the report).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FunctionStats {
@@ -68,6 +78,8 @@ pub struct FunctionStats {
     pub solve_statements: usize,
     /// Inputs whose sine and cosine come from one batched `sin_cos` call at the start (`function`).
     pub trig_inputs: usize,
+    /// Whether `name_block` was emitted (see `function`'s `block`).
+    pub block: bool,
 }
 
 /// A deferred solve ([`crate::DeferredSolve`]) as the emitter finishes it: the graph's outputs are
@@ -615,6 +627,12 @@ pub(crate) fn fma_support() -> TokenStream {
 /// `gnms_solver::kernels::sin_cos` at the start of the entry, in SIMD lanes rather than one libm call
 /// each; their statements read the arrays `sin` and `cos` it returns (handed to the pieces that read
 /// them).
+///
+/// With `block`, a split function with multiply-adds also gets `name_block::<K>`: the same outputs at
+/// K inputs, each piece run for all K before the next, so that a piece's code (tens of kB of
+/// straight-line instructions) is fetched once per K inputs instead of once per input: HyQ's f_jac
+/// took 4.5 instead of 6.2 us per state in blocks of 4 (bit for bit the same results).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn function(
     name: &str,
     doc: &str,
@@ -623,6 +641,7 @@ pub(crate) fn function(
     blocks: &[Block],
     split: usize,
     solve: Option<&SolvePlan>,
+    block: bool,
 ) -> (TokenStream, FunctionStats) {
     let nx = layout.nx;
     let split = split.max(1);
@@ -647,6 +666,7 @@ pub(crate) fn function(
     // A deferred solve needs the factor array in the entry, which the pieces fill.
     let single = pieces == 1 && solve.is_none();
     let generic = n_fused > 0;
+    let block = block && generic && !single;
 
     // The inputs of the batched sine and cosine (in input order, so that `sin[k]` reads along the
     // `angles` array), and each batched node's index in it.
@@ -745,6 +765,8 @@ pub(crate) fn function(
         let nfl = Literal::usize_unsuffixed(factor_len);
         entry_stmts.push(quote!(let mut fac = [0.0f64; #nfl];));
     }
+    // The block entry's per-input statements: the entry's, without the factor's declaration.
+    let block_prologue_from = entry_stmts.len();
     // Zero-fill each block with a constant zero output first, then write the remaining entries.
     for &blk in blocks.iter().filter(|b| **b != Block::Factor) {
         let has_zero = graph
@@ -913,6 +935,8 @@ pub(crate) fn function(
     // Entry bodies: the portable one and, for generic code, the FMA one (they differ in the pieces
     // they call).
     let mut entry_plain = entry_stmts.clone();
+    let mut block_prologue = entry_stmts[block_prologue_from..].to_vec();
+    let mut block_body = Vec::new();
     let mut entry_fma = entry_stmts;
     let trig_len = Literal::usize_unsuffixed(trig_inputs.len());
     if !trig_inputs.is_empty() {
@@ -942,6 +966,13 @@ pub(crate) fn function(
         };
         entry_plain.insert(0, call(plain_flag));
         entry_fma.insert(0, call(quote!(true)));
+        block_prologue.insert(
+            0,
+            quote! {
+                let angles = [#(#args),*];
+                (sins[k], coss[k]) = sin_cos::<true, #trig_len>(&angles);
+            },
+        );
     }
     if single {
         all.merge(piece_uses[0]);
@@ -958,39 +989,50 @@ pub(crate) fn function(
             let pname = format_ident!("{}_part_{}", name, c);
             let mut params = Vec::new();
             let mut args = Vec::new();
+            let mut block_args = Vec::new();
             let mut pass = Vec::new();
-            let mut param = |p: TokenStream, a: TokenStream, n: &str| {
+            // Parameter, argument in the entry, argument for input k in the block entry.
+            let mut param = |p: TokenStream, a: TokenStream, ba: TokenStream, n: &str| {
                 params.push(p);
                 args.push(a);
+                block_args.push(ba);
                 pass.push(format_ident!("{}", n));
             };
             if uses.x {
-                param(quote!(x: &[f64; #nxl]), quote!(x), "x");
+                param(quote!(x: &[f64; #nxl]), quote!(x), quote!(xs[k]), "x");
             }
             if uses.u {
-                param(quote!(u: &[f64; #nul]), quote!(u), "u");
+                param(quote!(u: &[f64; #nul]), quote!(u), quote!(us[k]), "u");
             }
             if uses.sin {
-                param(quote!(sin: &[f64; #trig_len]), quote!(&sin), "sin");
+                let ty = quote!(sin: &[f64; #trig_len]);
+                param(ty, quote!(&sin), quote!(&sins[k]), "sin");
             }
             if uses.cos {
-                param(quote!(cos: &[f64; #trig_len]), quote!(&cos), "cos");
+                let ty = quote!(cos: &[f64; #trig_len]);
+                param(ty, quote!(&cos), quote!(&coss[k]), "cos");
             }
             if uses.w_write {
-                param(quote!(w: &mut [f64; #nwl]), quote!(&mut w), "w");
+                param(
+                    quote!(w: &mut [f64; #nwl]),
+                    quote!(&mut w),
+                    quote!(&mut ws[k]),
+                    "w",
+                );
             } else if uses.w_read {
-                param(quote!(w: &[f64; #nwl]), quote!(&w), "w");
+                param(quote!(w: &[f64; #nwl]), quote!(&w), quote!(&ws[k]), "w");
             }
             for &blk in blocks {
                 if uses.out[block_slot(blk)] {
                     let p = blk.param();
                     let ty = out_ty(blk);
-                    let a = if blk == Block::Factor {
-                        quote!(&mut #p)
+                    let (a, ba) = if blk == Block::Factor {
+                        (quote!(&mut #p), quote!(&mut facs[k]))
                     } else {
-                        quote!(#p)
+                        let all = block_param(blk);
+                        (quote!(#p), quote!(&mut *#all[k]))
                     };
-                    param(quote!(#p: &mut #ty), a, &p.to_string());
+                    param(quote!(#p: &mut #ty), a, ba, &p.to_string());
                 }
             }
             let piece_doc = format!(" Piece {c} of `{name}` (statements in trace order).");
@@ -1024,6 +1066,11 @@ pub(crate) fn function(
                 });
                 entry_plain.push(quote!(#pp(#(#args),*);));
                 entry_fma.push(quote!(#pf(#(#args),*);));
+                block_body.push(quote! {
+                    for k in 0..K {
+                        #pf(#(#block_args),*);
+                    }
+                });
             } else {
                 items.push(quote! {
                     #[doc = #piece_doc]
@@ -1054,6 +1101,11 @@ pub(crate) fn function(
         if generic {
             let vector = format_ident!("{}_solve_fma", name);
             entry_fma.push(quote!(#vector(&fac, a, b);));
+            block_body.push(quote! {
+                for k in 0..K {
+                    #vector(&facs[k], &mut *a_s[k], &mut *b_s[k]);
+                }
+            });
         }
     }
     let x_param = if all.x {
@@ -1141,6 +1193,72 @@ pub(crate) fn function(
         }
     };
     items.insert(0, entries);
+    if block {
+        let block_name = format_ident!("{}_block", name);
+        let block_fma = format_ident!("{}_block_fma", name);
+        let mut bparams = vec![quote!(xs: [&[f64; #nxl]; K]), quote!(us: [&[f64; #nul]; K])];
+        let mut bpass = vec![format_ident!("xs"), format_ident!("us")];
+        let mut plain_args = vec![quote!(xs[k]), quote!(us[k])];
+        let mut bind = Vec::new();
+        for &blk in blocks.iter().filter(|b| **b != Block::Factor) {
+            let (p, all, ty) = (blk.param(), block_param(blk), out_ty(blk));
+            bparams.push(quote!(#all: [&mut #ty; K]));
+            bpass.push(all.clone());
+            plain_args.push(quote!(&mut *#all[k]));
+            bind.push(quote!(let #p = &mut *#all[k];));
+        }
+        let mut locals = Vec::new();
+        if !trig_inputs.is_empty() {
+            locals.push(quote! {
+                let mut sins = [[0.0f64; #trig_len]; K];
+                let mut coss = [[0.0f64; #trig_len]; K];
+            });
+        }
+        if n_slots > 0 {
+            locals.push(quote!(let mut ws = [[0.0f64; #nwl]; K];));
+        }
+        if solve.is_some() {
+            locals.push(quote!(let mut facs = [[0.0f64; #nfl]; K];));
+            bind.push(quote!(let fac = &mut facs[k];));
+        }
+        let block_doc = format!(
+            " `{name}` at K inputs (input k's outputs in the k-th references): every piece runs for \
+             all K before the next, so that its code is fetched once per block. Bit for bit `{name}` \
+             at each input."
+        );
+        let block_fma_doc = format!(
+            " `{name}_block` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA \
+             (`fma_available()`)."
+        );
+        items.push(quote! {
+            #[doc = #block_doc]
+            pub fn #block_name<const K: usize>(#(#bparams),*) {
+                #[cfg(target_arch = "x86_64")]
+                if fma_available() {
+                    // SAFETY: `fma_available` confirmed that this CPU has every feature the FMA
+                    // instance is compiled with.
+                    unsafe { #block_fma(#(#bpass),*) };
+                    return;
+                }
+                for k in 0..K {
+                    #plain_name(#(#plain_args),*);
+                }
+            }
+            #[doc = #block_fma_doc]
+            #fma
+            #lints
+            #[allow(unused_variables)]
+            fn #block_fma<const K: usize>(#(#bparams),*) {
+                #(#locals)*
+                for k in 0..K {
+                    let (x, u) = (xs[k], us[k]);
+                    #(#bind)*
+                    #(#block_prologue)*
+                }
+                #(#block_body)*
+            }
+        });
+    }
     (
         quote!(#(#items)*),
         FunctionStats {
@@ -1151,6 +1269,7 @@ pub(crate) fn function(
             solve_columns: solve.map_or(0, |p| p.columns.len()),
             solve_statements,
             trig_inputs: trig_inputs.len(),
+            block,
         },
     )
 }

@@ -6879,6 +6879,91 @@ fn f_jac_solve_fma(fac: &[f64; 21], a: &mut [[f64; 12]; 12], b: &mut [[f64; 12];
         }
     }
 }
+/// `f_jac` at K inputs (input k's outputs in the k-th references): every piece runs for all K before the next, so that its code is fetched once per block. Bit for bit `f_jac` at each input.
+pub fn f_jac_block<const K: usize>(
+    xs: [&[f64; 12]; K],
+    us: [&[f64; 6]; K],
+    xdots: [&mut [f64; 12]; K],
+    a_s: [&mut [[f64; 12]; 12]; K],
+    b_s: [&mut [[f64; 12]; 6]; K],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if fma_available() {
+        unsafe { f_jac_block_fma(xs, us, xdots, a_s, b_s) };
+        return;
+    }
+    for k in 0..K {
+        f_jac_plain(xs[k], us[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k]);
+    }
+}
+/// `f_jac_block` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA (`fma_available()`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(unused_variables)]
+fn f_jac_block_fma<const K: usize>(
+    xs: [&[f64; 12]; K],
+    us: [&[f64; 6]; K],
+    xdots: [&mut [f64; 12]; K],
+    a_s: [&mut [[f64; 12]; 12]; K],
+    b_s: [&mut [[f64; 12]; 6]; K],
+) {
+    let mut sins = [[0.0f64; 5]; K];
+    let mut coss = [[0.0f64; 5]; K];
+    let mut ws = [[0.0f64; 238]; K];
+    let mut facs = [[0.0f64; 21]; K];
+    for k in 0..K {
+        let (x, u) = (xs[k], us[k]);
+        let xdot = &mut *xdots[k];
+        let a = &mut *a_s[k];
+        let b = &mut *b_s[k];
+        let fac = &mut facs[k];
+        let angles = [x[1], x[2], x[3], x[4], x[5]];
+        (sins[k], coss[k]) = sin_cos::<true, 5>(&angles);
+        *a = [[0.0; 12]; 12];
+        *b = [[0.0; 12]; 6];
+        xdot[0] = x[6];
+        xdot[1] = x[7];
+        xdot[2] = x[8];
+        xdot[3] = x[9];
+        xdot[4] = x[10];
+        xdot[5] = x[11];
+        a[6][0] = 1.0f64;
+        a[7][1] = 1.0f64;
+        a[8][2] = 1.0f64;
+        a[9][3] = 1.0f64;
+        a[10][4] = 1.0f64;
+        a[11][5] = 1.0f64;
+        b[0][6] = -1.0f64;
+        b[1][7] = -1.0f64;
+        b[2][8] = -1.0f64;
+        b[3][9] = -1.0f64;
+        b[4][10] = -1.0f64;
+        b[5][11] = -1.0f64;
+        fac[20] = -7802.522239832793f64;
+    }
+    for k in 0..K {
+        f_jac_part_0_fma(
+            xs[k],
+            us[k],
+            &sins[k],
+            &coss[k],
+            &mut ws[k],
+            &mut *xdots[k],
+            &mut *a_s[k],
+            &mut facs[k],
+        );
+    }
+    for k in 0..K {
+        f_jac_part_1_fma(xs[k], &mut ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_part_2_fma(xs[k], &ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_solve_fma(&facs[k], &mut *a_s[k], &mut *b_s[k]);
+    }
+}
 /// The generated `arm6` model as the solver sees it: `f` and `f_jac` on nalgebra vectors, writing the Jacobians straight into the caller's matrices.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Arm6Model;
@@ -6908,6 +6993,31 @@ impl ::gnms_solver::ContinuousModel<12, 6> for Arm6Model {
             &mut b_c.data.0,
         );
         xdot
+    }
+    fn f_jac_block(
+        &self,
+        x: &[::nalgebra::SVector<f64, 12>],
+        u: &[::nalgebra::SVector<f64, 6>],
+        a_c: &mut [::nalgebra::SMatrix<f64, 12, 12>],
+        b_c: &mut [::nalgebra::SMatrix<f64, 12, 6>],
+    ) {
+        let (xk, x_rest) = x.as_chunks::<4>();
+        let (uk, u_rest) = u.as_chunks::<4>();
+        let (ak, a_rest) = a_c.as_chunks_mut::<4>();
+        let (bk, b_rest) = b_c.as_chunks_mut::<4>();
+        let mut xdot = [[0.0f64; 12]; 4];
+        for (((x, u), a), b) in xk.iter().zip(uk).zip(ak).zip(bk) {
+            f_jac_block(
+                x.each_ref().map(|v| &v.data.0[0]),
+                u.each_ref().map(|v| &v.data.0[0]),
+                xdot.each_mut(),
+                a.each_mut().map(|m| &mut m.data.0),
+                b.each_mut().map(|m| &mut m.data.0),
+            );
+        }
+        for (((x, u), a), b) in x_rest.iter().zip(u_rest).zip(a_rest).zip(b_rest) {
+            self.f_jac(x, u, a, b);
+        }
     }
     fn positions(&self) -> usize {
         6

@@ -410,6 +410,71 @@ fn f_jac_solve_fma(fac: &[f64; 3], a: &mut [[f64; 4]; 4], b: &mut [[f64; 4]; 2])
         }
     }
 }
+/// `f_jac` at K inputs (input k's outputs in the k-th references): every piece runs for all K before the next, so that its code is fetched once per block. Bit for bit `f_jac` at each input.
+pub fn f_jac_block<const K: usize>(
+    xs: [&[f64; 4]; K],
+    us: [&[f64; 2]; K],
+    xdots: [&mut [f64; 4]; K],
+    a_s: [&mut [[f64; 4]; 4]; K],
+    b_s: [&mut [[f64; 4]; 2]; K],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if fma_available() {
+        unsafe { f_jac_block_fma(xs, us, xdots, a_s, b_s) };
+        return;
+    }
+    for k in 0..K {
+        f_jac_plain(xs[k], us[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k]);
+    }
+}
+/// `f_jac_block` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA (`fma_available()`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(unused_variables)]
+fn f_jac_block_fma<const K: usize>(
+    xs: [&[f64; 4]; K],
+    us: [&[f64; 2]; K],
+    xdots: [&mut [f64; 4]; K],
+    a_s: [&mut [[f64; 4]; 4]; K],
+    b_s: [&mut [[f64; 4]; 2]; K],
+) {
+    let mut sins = [[0.0f64; 2]; K];
+    let mut coss = [[0.0f64; 2]; K];
+    let mut facs = [[0.0f64; 3]; K];
+    for k in 0..K {
+        let (x, u) = (xs[k], us[k]);
+        let xdot = &mut *xdots[k];
+        let a = &mut *a_s[k];
+        let b = &mut *b_s[k];
+        let fac = &mut facs[k];
+        let angles = [x[0], x[1]];
+        (sins[k], coss[k]) = sin_cos::<true, 2>(&angles);
+        *a = [[0.0; 4]; 4];
+        *b = [[0.0; 4]; 2];
+        xdot[0] = x[2];
+        xdot[1] = x[3];
+        a[2][0] = 1.0f64;
+        a[3][1] = 1.0f64;
+        b[0][2] = -1.0f64;
+        b[1][3] = -1.0f64;
+        fac[2] = -11.985617259288905f64;
+    }
+    for k in 0..K {
+        f_jac_part_0_fma(
+            xs[k],
+            us[k],
+            &sins[k],
+            &coss[k],
+            &mut *xdots[k],
+            &mut *a_s[k],
+            &mut facs[k],
+        );
+    }
+    for k in 0..K {
+        f_jac_solve_fma(&facs[k], &mut *a_s[k], &mut *b_s[k]);
+    }
+}
 /// The generated `double_pendulum` model as the solver sees it: `f` and `f_jac` on nalgebra vectors, writing the Jacobians straight into the caller's matrices.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct DoublePendulumModel;
@@ -439,6 +504,31 @@ impl ::gnms_solver::ContinuousModel<4, 2> for DoublePendulumModel {
             &mut b_c.data.0,
         );
         xdot
+    }
+    fn f_jac_block(
+        &self,
+        x: &[::nalgebra::SVector<f64, 4>],
+        u: &[::nalgebra::SVector<f64, 2>],
+        a_c: &mut [::nalgebra::SMatrix<f64, 4, 4>],
+        b_c: &mut [::nalgebra::SMatrix<f64, 4, 2>],
+    ) {
+        let (xk, x_rest) = x.as_chunks::<4>();
+        let (uk, u_rest) = u.as_chunks::<4>();
+        let (ak, a_rest) = a_c.as_chunks_mut::<4>();
+        let (bk, b_rest) = b_c.as_chunks_mut::<4>();
+        let mut xdot = [[0.0f64; 4]; 4];
+        for (((x, u), a), b) in xk.iter().zip(uk).zip(ak).zip(bk) {
+            f_jac_block(
+                x.each_ref().map(|v| &v.data.0[0]),
+                u.each_ref().map(|v| &v.data.0[0]),
+                xdot.each_mut(),
+                a.each_mut().map(|m| &mut m.data.0),
+                b.each_mut().map(|m| &mut m.data.0),
+            );
+        }
+        for (((x, u), a), b) in x_rest.iter().zip(u_rest).zip(a_rest).zip(b_rest) {
+            self.f_jac(x, u, a, b);
+        }
     }
     fn positions(&self) -> usize {
         2

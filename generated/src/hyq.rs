@@ -25890,6 +25890,148 @@ fn f_jac_solve_fma(fac: &[f64; 171], a: &mut [[f64; 36]; 36], b: &mut [[f64; 36]
         }
     }
 }
+/// `f_jac` at K inputs (input k's outputs in the k-th references): every piece runs for all K before the next, so that its code is fetched once per block. Bit for bit `f_jac` at each input.
+pub fn f_jac_block<const K: usize>(
+    xs: [&[f64; 36]; K],
+    us: [&[f64; 12]; K],
+    xdots: [&mut [f64; 36]; K],
+    a_s: [&mut [[f64; 36]; 36]; K],
+    b_s: [&mut [[f64; 36]; 12]; K],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if fma_available() {
+        unsafe { f_jac_block_fma(xs, us, xdots, a_s, b_s) };
+        return;
+    }
+    for k in 0..K {
+        f_jac_plain(xs[k], us[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k]);
+    }
+}
+/// `f_jac_block` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA (`fma_available()`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(unused_variables)]
+fn f_jac_block_fma<const K: usize>(
+    xs: [&[f64; 36]; K],
+    us: [&[f64; 12]; K],
+    xdots: [&mut [f64; 36]; K],
+    a_s: [&mut [[f64; 36]; 36]; K],
+    b_s: [&mut [[f64; 36]; 12]; K],
+) {
+    let mut sins = [[0.0f64; 15]; K];
+    let mut coss = [[0.0f64; 15]; K];
+    let mut ws = [[0.0f64; 768]; K];
+    let mut facs = [[0.0f64; 171]; K];
+    for k in 0..K {
+        let (x, u) = (xs[k], us[k]);
+        let xdot = &mut *xdots[k];
+        let a = &mut *a_s[k];
+        let b = &mut *b_s[k];
+        let fac = &mut facs[k];
+        let angles = [
+            x[0],
+            x[1],
+            x[2],
+            x[6],
+            x[7],
+            x[8],
+            x[9],
+            x[10],
+            x[11],
+            x[12],
+            x[13],
+            x[14],
+            x[15],
+            x[16],
+            x[17],
+        ];
+        (sins[k], coss[k]) = sin_cos::<true, 15>(&angles);
+        *a = [[0.0; 36]; 36];
+        *b = [[0.0; 36]; 12];
+        xdot[6] = x[24];
+        xdot[7] = x[25];
+        xdot[8] = x[26];
+        xdot[9] = x[27];
+        xdot[10] = x[28];
+        xdot[11] = x[29];
+        xdot[12] = x[30];
+        xdot[13] = x[31];
+        xdot[14] = x[32];
+        xdot[15] = x[33];
+        xdot[16] = x[34];
+        xdot[17] = x[35];
+        a[20][2] = 1.0f64;
+        a[24][6] = 1.0f64;
+        a[25][7] = 1.0f64;
+        a[26][8] = 1.0f64;
+        a[27][9] = 1.0f64;
+        a[28][10] = 1.0f64;
+        a[29][11] = 1.0f64;
+        a[30][12] = 1.0f64;
+        a[31][13] = 1.0f64;
+        a[32][14] = 1.0f64;
+        a[33][15] = 1.0f64;
+        a[34][16] = 1.0f64;
+        a[35][17] = 1.0f64;
+        b[0][24] = -1.0f64;
+        b[1][25] = -1.0f64;
+        b[2][26] = -1.0f64;
+        b[3][27] = -1.0f64;
+        b[4][28] = -1.0f64;
+        b[5][29] = -1.0f64;
+        b[6][30] = -1.0f64;
+        b[7][31] = -1.0f64;
+        b[8][32] = -1.0f64;
+        b[9][33] = -1.0f64;
+        b[10][34] = -1.0f64;
+        b[11][35] = -1.0f64;
+        fac[161] = -38.18982215767189f64;
+        fac[164] = -38.18982215767189f64;
+        fac[167] = -38.18982215767189f64;
+        fac[170] = -38.18982215767189f64;
+    }
+    for k in 0..K {
+        f_jac_part_0_fma(xs[k], &sins[k], &coss[k], &mut ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_part_1_fma(
+            xs[k],
+            us[k],
+            &mut ws[k],
+            &mut *xdots[k],
+            &mut *a_s[k],
+            &mut facs[k],
+        );
+    }
+    for k in 0..K {
+        f_jac_part_2_fma(xs[k], &mut ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_part_3_fma(xs[k], &mut ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_part_4_fma(xs[k], &mut ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_part_5_fma(xs[k], &mut ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_part_6_fma(xs[k], &mut ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_part_7_fma(xs[k], &mut ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_part_8_fma(xs[k], &mut ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_part_9_fma(xs[k], &ws[k], &mut *a_s[k]);
+    }
+    for k in 0..K {
+        f_jac_solve_fma(&facs[k], &mut *a_s[k], &mut *b_s[k]);
+    }
+}
 /// The generated `hyq` model as the solver sees it: `f` and `f_jac` on nalgebra vectors, writing the Jacobians straight into the caller's matrices.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct HyqModel;
@@ -25919,6 +26061,31 @@ impl ::gnms_solver::ContinuousModel<36, 12> for HyqModel {
             &mut b_c.data.0,
         );
         xdot
+    }
+    fn f_jac_block(
+        &self,
+        x: &[::nalgebra::SVector<f64, 36>],
+        u: &[::nalgebra::SVector<f64, 12>],
+        a_c: &mut [::nalgebra::SMatrix<f64, 36, 36>],
+        b_c: &mut [::nalgebra::SMatrix<f64, 36, 12>],
+    ) {
+        let (xk, x_rest) = x.as_chunks::<4>();
+        let (uk, u_rest) = u.as_chunks::<4>();
+        let (ak, a_rest) = a_c.as_chunks_mut::<4>();
+        let (bk, b_rest) = b_c.as_chunks_mut::<4>();
+        let mut xdot = [[0.0f64; 36]; 4];
+        for (((x, u), a), b) in xk.iter().zip(uk).zip(ak).zip(bk) {
+            f_jac_block(
+                x.each_ref().map(|v| &v.data.0[0]),
+                u.each_ref().map(|v| &v.data.0[0]),
+                xdot.each_mut(),
+                a.each_mut().map(|m| &mut m.data.0),
+                b.each_mut().map(|m| &mut m.data.0),
+            );
+        }
+        for (((x, u), a), b) in x_rest.iter().zip(u_rest).zip(a_rest).zip(b_rest) {
+            self.f_jac(x, u, a, b);
+        }
     }
     fn positions(&self) -> usize {
         18

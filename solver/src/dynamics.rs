@@ -29,6 +29,22 @@ pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
     fn positions(&self) -> usize {
         0
     }
+
+    /// A_c and B_c at several states, input i's into `a_c[i]`, `b_c[i]` (the four slices have one
+    /// length): the solver linearises blocks of stages. By default [`Self::f_jac`] one after the
+    /// other; generated models run each piece of their straight-line code for a few states before
+    /// the next, which fetches its instructions once per block (the same values bit for bit).
+    fn f_jac_block(
+        &self,
+        x: &[SVector<f64, NX>],
+        u: &[SVector<f64, NU>],
+        a_c: &mut [SMatrix<f64, NX, NX>],
+        b_c: &mut [SMatrix<f64, NX, NU>],
+    ) {
+        for (((x, u), a), b) in x.iter().zip(u).zip(a_c).zip(b_c) {
+            self.f_jac(x, u, a, b);
+        }
+    }
 }
 
 /// The discrete map of one control interval, F(x_n, u_n), and its sensitivities A_n, B_n: what the solver
@@ -76,5 +92,40 @@ pub trait DiscreteDynamics<const NX: usize, const NU: usize>: Sync {
     ) -> bool {
         self.sensitivities(n, x, u, a, b);
         false
+    }
+
+    /// [`Self::sensitivities_factored`] for the stages n0, n0 + 1, ... of a block (stage n0 + i
+    /// from `x[i]`, `u[i]` into `a[i]`, `b[i]`, `factored[i]`; the slices have one length). By
+    /// default one stage after the other; [`crate::Integrated`]'s backward Euler takes the
+    /// model's A_c, B_c for the whole block in one [`ContinuousModel::f_jac_block`].
+    fn sensitivities_factored_block(
+        &self,
+        n0: usize,
+        x: &[SVector<f64, NX>],
+        u: &[SVector<f64, NU>],
+        a: &mut [SMatrix<f64, NX, NX>],
+        b: &mut [SMatrix<f64, NX, NU>],
+        factored: &mut [bool],
+    ) {
+        factored_one_by_one(self, n0, x, u, a, b, factored);
+    }
+}
+
+/// [`DiscreteDynamics::sensitivities_factored_block`] as one [`DiscreteDynamics::sensitivities_factored`]
+/// per stage.
+pub(crate) fn factored_one_by_one<D, const NX: usize, const NU: usize>(
+    d: &D,
+    n0: usize,
+    x: &[SVector<f64, NX>],
+    u: &[SVector<f64, NU>],
+    a: &mut [SMatrix<f64, NX, NX>],
+    b: &mut [SMatrix<f64, NX, NU>],
+    factored: &mut [bool],
+) where
+    D: DiscreteDynamics<NX, NU> + ?Sized,
+{
+    let models = a.iter_mut().zip(b.iter_mut()).zip(factored.iter_mut());
+    for (i, ((x, u), ((a, b), t))) in x.iter().zip(u).zip(models).enumerate() {
+        *t = d.sensitivities_factored(n0 + i, x, u, a, b);
     }
 }

@@ -19,7 +19,7 @@
 //!
 //! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
 
-use crate::dynamics::{ContinuousModel, DiscreteDynamics};
+use crate::dynamics::{factored_one_by_one, ContinuousModel, DiscreteDynamics};
 use crate::kernels::{madd, mul_nn, Accum, Isa};
 use nalgebra::{SMatrix, SVector};
 
@@ -571,8 +571,19 @@ impl<M> Integrated<M> {
     where
         M: ContinuousModel<NX, NU>,
     {
-        let dt = self.settings.dt;
         self.model.f_jac(x, u, a, b);
+        self.eliminate(a, b, lead, factored)
+    }
+
+    /// From A_c, B_c in `a`, `b` to [`Self::backward_euler`]'s A and B (or G).
+    fn eliminate<const NX: usize, const NU: usize>(
+        &self,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+        lead: usize,
+        factored: bool,
+    ) -> bool {
+        let dt = self.settings.dt;
         *a *= -dt;
         for i in 0..NX {
             a[(i, i)] += 1.0;
@@ -636,6 +647,36 @@ where
     ) -> bool {
         self.sensitivities_with_state(x, u, a, b, true);
         self.settings.sensitivity == Sensitivity::BackwardEulerApprox
+    }
+
+    /// Backward Euler: the block's A_c, B_c from one [`ContinuousModel::f_jac_block`], then each
+    /// stage's elimination as in [`Self::sensitivities_factored`] (the same A_n, G_n bit for bit).
+    fn sensitivities_factored_block(
+        &self,
+        n0: usize,
+        x: &[SVector<f64, NX>],
+        u: &[SVector<f64, NU>],
+        a: &mut [SMatrix<f64, NX, NX>],
+        b: &mut [SMatrix<f64, NX, NU>],
+        factored: &mut [bool],
+    ) {
+        if self.settings.sensitivity != Sensitivity::BackwardEulerApprox {
+            return factored_one_by_one(self, n0, x, u, a, b, factored);
+        }
+        self.model.f_jac_block(x, u, a, b);
+        let lead = self.model.positions();
+        let models = a.iter_mut().zip(b.iter_mut()).zip(factored.iter_mut());
+        for ((x, u), ((a, b), t)) in x.iter().zip(u).zip(models) {
+            // The single-stage path's retry without the position rows first recomputes A_c, B_c,
+            // which the failed elimination has overwritten.
+            if !(self.eliminate(a, b, lead, true)
+                || lead > 0 && self.backward_euler(x, u, a, b, 0, true))
+            {
+                a.fill(f64::NAN);
+                b.fill(f64::NAN);
+            }
+            *t = true;
+        }
     }
 }
 
@@ -1183,6 +1224,132 @@ mod tests {
             assert!(!e.sensitivities_factored(0, &x, &u, &mut a4, &mut b4));
             e.sensitivities(0, &x, &u, &mut a5, &mut b5);
             assert_eq!((a4, b4), (a5, b5));
+        }
+    }
+
+    /// x = (q0, q1, v0, v1) with q0' = v0 (1 + q0): the leading block of I - dt A_c, 1 - dt v0 on
+    /// its diagonal, is singular at v0 = 1 / dt while the whole matrix is not.
+    #[derive(Debug, Clone)]
+    struct Mech4;
+
+    impl ContinuousModel<4, 1> for Mech4 {
+        fn f(&self, x: &SVector<f64, 4>, u: &SVector<f64, 1>) -> SVector<f64, 4> {
+            SVector::<f64, 4>::new(
+                x[2] * (1.0 + x[0]),
+                x[3],
+                -x[0].sin() - 0.2 * x[2] + u[0],
+                -x[1] + 0.3 * x[2] * x[3] + u[0] * x[0],
+            )
+        }
+
+        fn f_jac(
+            &self,
+            x: &SVector<f64, 4>,
+            u: &SVector<f64, 1>,
+            a_c: &mut SMatrix<f64, 4, 4>,
+            b_c: &mut SMatrix<f64, 4, 1>,
+        ) -> SVector<f64, 4> {
+            *a_c = SMatrix::<f64, 4, 4>::new(
+                x[2],
+                0.0,
+                1.0 + x[0],
+                0.0, //
+                0.0,
+                0.0,
+                0.0,
+                1.0, //
+                -x[0].cos(),
+                0.0,
+                -0.2,
+                0.0, //
+                u[0],
+                -1.0,
+                0.3 * x[3],
+                0.3 * x[2],
+            );
+            *b_c = SMatrix::<f64, 4, 1>::new(0.0, 0.0, 1.0, x[0]);
+            self.f(x, u)
+        }
+
+        fn positions(&self) -> usize {
+            2
+        }
+    }
+
+    #[test]
+    fn block_sensitivities_equal_stage_by_stage_ones_bit_for_bit() {
+        let dt = 0.1;
+        // Ordinary states, one where the position rows' block is singular (v0 = 1 / dt: the
+        // retry with unrestricted pivoting), and one that is not finite (NaN A and G).
+        let x: Vec<SVector<f64, 4>> = vec![
+            SVector::<f64, 4>::new(0.3, -0.2, 0.5, 1.0),
+            SVector::<f64, 4>::new(0.1, 0.4, 1.0 / dt, -0.3),
+            SVector::<f64, 4>::new(-0.7, 0.0, -1.2, 0.8),
+            SVector::<f64, 4>::new(f64::NAN, 0.0, 0.0, 0.0),
+            SVector::<f64, 4>::new(1.1, 0.9, 0.2, -2.0),
+        ];
+        let u: Vec<SVector<f64, 1>> = (0..x.len())
+            .map(|i| SVector::<f64, 1>::new(0.5 - 0.3 * i as f64))
+            .collect();
+        let restricted = |i: usize| {
+            let d = Integrated::new(
+                Mech4,
+                IntegratorSettings {
+                    scheme: Scheme::Euler,
+                    substeps: 1,
+                    dt,
+                    sensitivity: Sensitivity::BackwardEulerApprox,
+                },
+            )
+            .unwrap();
+            let (mut a, mut b) = (SMatrix::zeros(), SMatrix::zeros());
+            d.backward_euler(&x[i], &u[i], &mut a, &mut b, 2, true)
+        };
+        assert!(!restricted(1), "the leading block of state 1 is singular");
+        assert!(restricted(0));
+        for sensitivity in [
+            Sensitivity::BackwardEulerApprox,
+            Sensitivity::Exact,
+            Sensitivity::ForwardEulerApprox,
+        ] {
+            let d = Integrated::new(
+                Mech4,
+                IntegratorSettings {
+                    scheme: Scheme::Rk4,
+                    substeps: 2,
+                    dt,
+                    sensitivity,
+                },
+            )
+            .unwrap();
+            let n = x.len();
+            let (mut a, mut b) = (vec![SMatrix::zeros(); n], vec![SMatrix::zeros(); n]);
+            let mut t = vec![false; n];
+            d.sensitivities_factored_block(7, &x, &u, &mut a, &mut b, &mut t);
+            for i in 0..n {
+                let (mut ai, mut bi) = (SMatrix::zeros(), SMatrix::zeros());
+                let ti = d.sensitivities_factored(7 + i, &x[i], &u[i], &mut ai, &mut bi);
+                assert_eq!(t[i], ti, "{sensitivity:?} stage {i}");
+                // Bit for bit, NaN included.
+                let bits = |m: &[f64]| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(a[i].as_slice()),
+                    bits(ai.as_slice()),
+                    "{sensitivity:?} A {i}"
+                );
+                assert_eq!(
+                    bits(b[i].as_slice()),
+                    bits(bi.as_slice()),
+                    "{sensitivity:?} B {i}"
+                );
+            }
+            assert!(
+                a[1].iter().all(|v| v.is_finite()),
+                "{sensitivity:?}: the retry"
+            );
+            assert!(
+                a[3].iter().all(|v| v.is_nan()) || sensitivity != Sensitivity::BackwardEulerApprox
+            );
         }
     }
 

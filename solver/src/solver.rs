@@ -1366,20 +1366,39 @@ where
     let t = Instant::now();
     {
         let dynamics = &problem.dynamics;
-        // The finiteness check runs where the matrices were just written (in cache, in parallel).
-        let stage = |i: usize, ((a, b), t): ((&mut SMatrix<f64, NX, NX>, &mut _), &mut bool)| {
-            *t = dynamics.sensitivities_factored(i, &x[i], &u[i], a, b);
-            (!all_finite(a) || !all_finite(b)).then_some(i)
+        // Blocks of stages, as in the pipeline; the finiteness check runs where the matrices were
+        // just written (in cache, in parallel).
+        type Models<'a, const NX: usize, const NU: usize> = (
+            (
+                &'a mut [SMatrix<f64, NX, NX>],
+                &'a mut [SMatrix<f64, NX, NU>],
+            ),
+            &'a mut [bool],
+        );
+        let block = |k: usize, ((a, b), t): Models<'_, NX, NU>| {
+            let (lo, hi) = (k * PIPELINE_BLOCK, k * PIPELINE_BLOCK + a.len());
+            dynamics.sensitivities_factored_block(lo, &x[lo..hi], &u[lo..hi], a, b, t);
+            let finite = |(a, b): (&SMatrix<f64, NX, NX>, &SMatrix<f64, NX, NU>)| {
+                all_finite(a) && all_finite(b)
+            };
+            a.iter()
+                .zip(b.iter())
+                .position(|m| !finite(m))
+                .map(|j| lo + j)
         };
         let (a, b, t) = (&mut lq.a, &mut lq.b, &mut lq.b_through_a);
         let bad = match pool {
             Some(pool) => pool.install(|| {
-                let models = a.par_iter_mut().zip(b.par_iter_mut()).zip(t.par_iter_mut());
-                models.enumerate().filter_map(|(i, m)| stage(i, m)).min()
+                let models = (a.par_chunks_mut(PIPELINE_BLOCK))
+                    .zip(b.par_chunks_mut(PIPELINE_BLOCK))
+                    .zip(t.par_chunks_mut(PIPELINE_BLOCK));
+                models.enumerate().filter_map(|(k, m)| block(k, m)).min()
             }),
             None => {
-                let models = a.iter_mut().zip(b.iter_mut()).zip(t.iter_mut());
-                models.enumerate().filter_map(|(i, m)| stage(i, m)).min()
+                let models = (a.chunks_mut(PIPELINE_BLOCK))
+                    .zip(b.chunks_mut(PIPELINE_BLOCK))
+                    .zip(t.chunks_mut(PIPELINE_BLOCK));
+                models.enumerate().filter_map(|(k, m)| block(k, m)).min()
             }
         };
         if let Some(stage) = bad {
@@ -1536,7 +1555,10 @@ impl<'a, const NX: usize, const NU: usize> BlockHessians<'a, NX, NU> {
 /// Stages per block of [`linearise_and_sweep`]: the unit of work handed out, small so that the
 /// pipeline fills and drains quickly (one block linearised before the sweep can start, the last
 /// blocks swept after the linearisation has ended), large enough that the lock and hand-off per
-/// block cost little against a block's work (tens of microseconds at HyQ's size).
+/// block cost little against a block's work (tens of microseconds at HyQ's size). The phased
+/// linearisation ([`approximate`]) hands the dynamics the same blocks
+/// ([`DiscreteDynamics::sensitivities_factored_block`]: a generated model's straight-line f_jac
+/// runs piece by piece over the block's four stages).
 const PIPELINE_BLOCK: usize = 4;
 
 /// One block of stages, `lo..lo + a.len()`: its slots, written by the thread that linearises it and
@@ -1607,17 +1629,17 @@ where
 
     // Linearises a block (sequentially: blocks are the unit of parallelism); its first error.
     let linearise = |blk: &mut Block<'_, NX, NU>| {
+        let (lo, hi) = (blk.lo, blk.lo + blk.a.len());
+        dynamics.sensitivities_factored_block(lo, &x[lo..hi], &u[lo..hi], blk.a, blk.b, blk.t);
         let mut first = None;
-        for (j, (((a, b), t), m)) in blk
+        for (j, ((a, b), m)) in blk
             .a
-            .iter_mut()
-            .zip(blk.b.iter_mut())
-            .zip(blk.t.iter_mut())
+            .iter()
+            .zip(blk.b.iter())
             .zip(blk.m.iter_mut())
             .enumerate()
         {
-            let i = blk.lo + j;
-            *t = dynamics.sensitivities_factored(i, &x[i], &u[i], a, b);
+            let i = lo + j;
             let e = if !all_finite(a) || !all_finite(b) {
                 Some(LinearisationError::Sensitivities(i))
             } else {

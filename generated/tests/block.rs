@@ -1,0 +1,86 @@
+//! The block entry `f_jac_block` (every piece for all states of a block before the next piece) gives
+//! each state's `f_jac` bit for bit, directly and through `ContinuousModel::f_jac_block`, whose
+//! blocks of four leave a remainder done one by one.
+
+use gnms_generated::{arm6, cartpole_split, double_pendulum, hyq};
+use gnms_solver::ContinuousModel;
+use nalgebra::{SMatrix, SVector};
+
+/// State k of a set of test points: moderate angles and rates, different for every k, `x[z]` set to
+/// `z_value` where a model needs it (HyQ's trunk height, so that the feet touch the ground).
+fn point<const NX: usize, const NU: usize>(
+    k: usize,
+    z: Option<(usize, f64)>,
+) -> (SVector<f64, NX>, SVector<f64, NU>) {
+    let s = k as f64;
+    let mut x = SVector::<f64, NX>::from_fn(|i, _| 0.3 * ((i as f64) * 0.7 + 0.9 * s).sin());
+    let u = SVector::<f64, NU>::from_fn(|i, _| 5.0 * ((i as f64) * 1.3 - 0.4 * s).cos());
+    if let Some((i, v)) = z {
+        x[i] = v + 0.02 * s.sin();
+    }
+    (x, u)
+}
+
+fn bits<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> Vec<u64> {
+    m.iter().map(|v| v.to_bits()).collect()
+}
+
+/// `model.f_jac_block` over `n` states against `f_jac` at each.
+fn check<M, const NX: usize, const NU: usize>(model: &M, n: usize, z: Option<(usize, f64)>)
+where
+    M: ContinuousModel<NX, NU>,
+{
+    let (x, u): (Vec<_>, Vec<_>) = (0..n).map(|k| point::<NX, NU>(k, z)).unzip();
+    let mut a = vec![SMatrix::<f64, NX, NX>::from_element(f64::NAN); n];
+    let mut b = vec![SMatrix::<f64, NX, NU>::from_element(f64::NAN); n];
+    model.f_jac_block(&x, &u, &mut a, &mut b);
+    for k in 0..n {
+        let (mut ak, mut bk) = (SMatrix::zeros(), SMatrix::zeros());
+        model.f_jac(&x[k], &u[k], &mut ak, &mut bk);
+        assert!(
+            ak.iter().any(|v| *v != 0.0),
+            "state {k}: A_c is not all zero"
+        );
+        assert_eq!(bits(&a[k]), bits(&ak), "A_c of state {k} of {n}");
+        assert_eq!(bits(&b[k]), bits(&bk), "B_c of state {k} of {n}");
+    }
+}
+
+#[test]
+fn model_blocks_equal_one_state_at_a_time_bit_for_bit() {
+    let trunk = Some((5, 0.6));
+    for n in [0, 1, 4, 6, 9] {
+        check(&hyq::HyqModel, n, trunk);
+        check(&arm6::Arm6Model, n, None);
+        check(&double_pendulum::DoublePendulumModel, n, None);
+        check(&cartpole_split::CartpoleSplitModel, n, None);
+    }
+}
+
+#[test]
+fn the_block_entry_writes_each_states_f_and_jacobians() {
+    const K: usize = 3;
+    let pts: Vec<_> = (0..K).map(|k| point::<36, 12>(k, Some((5, 0.6)))).collect();
+    let xs: [[f64; 36]; K] = std::array::from_fn(|k| pts[k].0.data.0[0]);
+    let us: [[f64; 12]; K] = std::array::from_fn(|k| pts[k].1.data.0[0]);
+    let mut xdot = [[0.0; 36]; K];
+    let mut a = [[[0.0; 36]; 36]; K];
+    let mut b = [[[0.0; 36]; 12]; K];
+    hyq::f_jac_block(
+        xs.each_ref(),
+        us.each_ref(),
+        xdot.each_mut(),
+        a.each_mut(),
+        b.each_mut(),
+    );
+    for k in 0..K {
+        let (mut xd, mut ak, mut bk) = ([0.0; 36], [[0.0; 36]; 36], [[0.0; 36]; 12]);
+        hyq::f_jac(&xs[k], &us[k], &mut xd, &mut ak, &mut bk);
+        assert_eq!(
+            xdot[k].map(f64::to_bits),
+            xd.map(f64::to_bits),
+            "f of state {k}"
+        );
+        assert!(a[k] == ak && b[k] == bk, "Jacobians of state {k}");
+    }
+}
