@@ -17,7 +17,8 @@
 //!   next to `parallel_ceiling_2t`, what 2 threads give on this machine for work that shares nothing;
 //! - `riccati_gflops`: the backward sweep's rate, counting [`riccati_stage_flops`] per stage, against
 //!   `matmul_gflops`, the rate of a plain `SMatrix` 36x36 product;
-//! - `generated_f_us`, `generated_jac_us`: the emitted `f` and `f_jac` (f + A_c + B_c).
+//! - `generated_f_us`, `generated_jac_us`: the emitted `f` and `f_jac` (f + A_c + B_c);
+//!   `generated_jac_block_us`: `f_jac` per state in the solver's blocks of four (`f_jac_block`).
 //!
 //! Times are wall clock on a possibly shared machine; the table prints the core count and load.
 //! `--repeat MODE` only runs that mode's N = 125 iteration for `--seconds` (for `perf` or callgrind).
@@ -103,6 +104,8 @@ struct Report {
     matmul_gflops: f64,
     generated_jac_us: f64,
     generated_f_us: f64,
+    /// `f_jac` per state when four are computed together (`hyq::f_jac_block`, as the solver does).
+    generated_jac_block_us: f64,
     // Extra fields.
     cores: usize,
     /// 1-minute load average when the run started (Linux; `null` elsewhere).
@@ -493,6 +496,18 @@ pub fn run(args: BenchArgs) -> CliResult {
     let generated_jac_us = time_us(5, calls / 4, || {
         hyq::f_jac(black_box(&xa), black_box(&ua), &mut fa, &mut a, &mut b)
     });
+    let (mut f4, mut a4, mut b4) = ([[0.0; NX]; 4], [[[0.0; NX]; NX]; 4], [[[0.0; NX]; NU]; 4]);
+    let (x4, u4) = ([xa; 4], [ua; 4]);
+    let generated_jac_block_us = time_us(5, calls / 16, || {
+        let (x, u) = (black_box(&x4), black_box(&u4));
+        hyq::f_jac_block(
+            x.each_ref(),
+            u.each_ref(),
+            f4.each_mut(),
+            a4.each_mut(),
+            b4.each_mut(),
+        )
+    }) / 4.0;
 
     // Iterations at N = 125.
     let mut iteration_ms = BTreeMap::new();
@@ -652,6 +667,7 @@ pub fn run(args: BenchArgs) -> CliResult {
         matmul_gflops,
         generated_jac_us,
         generated_f_us,
+        generated_jac_block_us,
         cores,
         load_average: load,
         intervals: INTERVALS,
@@ -755,8 +771,8 @@ fn table(r: &Report) -> String {
         r.riccati_stage_us, r.riccati_gflops, r.matmul_gflops
     );
     s += &format!(
-        "  generated f / f+A_c+B_c           {:8.3} / {:.3} us\n",
-        r.generated_f_us, r.generated_jac_us
+        "  generated f / f+A_c+B_c           {:8.3} / {:.3} us ({:.3} us per state in blocks of 4)\n",
+        r.generated_f_us, r.generated_jac_us, r.generated_jac_block_us
     );
     s
 }
