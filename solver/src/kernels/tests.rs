@@ -234,10 +234,9 @@ fn reference_stage<const NX: usize, const NU: usize>(
     (s, sv, l, gain, shifted)
 }
 
-fn check_stage<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, expect_shift: bool) {
-    let (want_s, want_sv, want_l, want_gain, want_shift) = reference_stage(p);
-    assert_eq!(want_shift, expect_shift);
-    let inp = StageInput {
+/// Stage 0 of `p` as a sweep stage (S_{n+1}, s_{n+1} from the terminal model).
+fn stage_input<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>) -> StageInput<'_, NX, NU> {
+    StageInput {
         a: &p.a[0],
         b: &p.b[0],
         b_through_a: p.b_through_a[0],
@@ -246,17 +245,46 @@ fn check_stage<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, expect_s
         hess: p.hessian.at(0),
         s_next: &p.terminal.hess_xx,
         sv_next: &p.terminal.q_x,
+    }
+}
+
+/// What a stage returned and wrote (S, s, l, L), in fresh output storage.
+type StageRun<const NX: usize, const NU: usize> = (
+    Result<bool, NonFiniteH>,
+    SMatrix<f64, NX, NX>,
+    SVector<f64, NX>,
+    SVector<f64, NU>,
+    SMatrix<f64, NU, NX>,
+);
+
+/// The stage on `inp` with `isa`, in `work` or a workspace of its own.
+fn run_stage<const NX: usize, const NU: usize>(
+    isa: Isa,
+    inp: &StageInput<'_, NX, NU>,
+    work: Option<&mut StageWork<NX, NU>>,
+) -> StageRun<NX, NU> {
+    let (mut s, mut sv) = (SMatrix::zeros(), SVector::zeros());
+    let (mut ff, mut gain) = (SVector::zeros(), SMatrix::zeros());
+    let out = StageOutput {
+        s: &mut s,
+        sv: &mut sv,
+        ff: &mut ff,
+        gain: &mut gain,
     };
+    let r = match work {
+        Some(w) => riccati_stage_in_with(isa, w, inp, out),
+        None => riccati_stage_with(isa, inp, out),
+    };
+    (r, s, sv, ff, gain)
+}
+
+fn check_stage<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>, expect_shift: bool) {
+    let (want_s, want_sv, want_l, want_gain, want_shift) = reference_stage(p);
+    assert_eq!(want_shift, expect_shift);
+    let inp = stage_input(p);
     for isa in VARIANTS {
-        let (mut s, mut sv) = (SMatrix::zeros(), SVector::zeros());
-        let (mut ff, mut gain) = (SVector::zeros(), SMatrix::zeros());
-        let out = StageOutput {
-            s: &mut s,
-            sv: &mut sv,
-            ff: &mut ff,
-            gain: &mut gain,
-        };
-        let shifted = riccati_stage_with(isa, &inp, out).unwrap();
+        let (shifted, s, sv, ff, gain) = run_stage(isa, &inp, None);
+        let shifted = shifted.unwrap();
         assert_eq!(shifted, expect_shift, "{isa:?} shift");
         // Relative accuracy: scale by the largest entry of each quantity.
         assert_close(&s, &want_s, &format!("{isa:?} S {NX}/{NU}"));
@@ -313,30 +341,9 @@ fn a_nan_among_the_zero_rows_of_g_is_not_skipped() {
     let mut p = with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), 18);
     p.b[0][(5, 2)] = f64::NAN;
     p.b_through_a[0] = true;
-    let inp = StageInput {
-        a: &p.a[0],
-        b: &p.b[0],
-        b_through_a: true,
-        d: &p.d[0],
-        cost: &p.stage[0],
-        hess: p.hessian.at(0),
-        s_next: &p.terminal.hess_xx,
-        sv_next: &p.terminal.q_x,
-    };
     for isa in VARIANTS {
-        let (mut s, mut sv) = (SMatrix::zeros(), SVector::zeros());
-        let (mut ff, mut gain) = (SVector::zeros(), SMatrix::zeros());
-        let out = StageOutput {
-            s: &mut s,
-            sv: &mut sv,
-            ff: &mut ff,
-            gain: &mut gain,
-        };
-        assert_eq!(
-            riccati_stage_with(isa, &inp, out),
-            Err(NonFiniteH),
-            "{isa:?}"
-        );
+        let result = run_stage(isa, &stage_input(&p), None).0;
+        assert_eq!(result, Err(NonFiniteH), "{isa:?}");
     }
 }
 
@@ -351,16 +358,7 @@ fn riccati_stage_regularises_like_lq_and_rejects_non_finite_h() {
     check_stage_both_forms(&p, true);
 
     p.hessian.at_mut(0).hess_uu[(3, 3)] = f64::INFINITY;
-    let inp = StageInput {
-        a: &p.a[0],
-        b: &p.b[0],
-        b_through_a: p.b_through_a[0],
-        d: &p.d[0],
-        cost: &p.stage[0],
-        hess: p.hessian.at(0),
-        s_next: &p.terminal.hess_xx,
-        sv_next: &p.terminal.q_x,
-    };
+    let inp = stage_input(&p);
     let (mut s, mut sv) = (SMatrix::zeros(), SVector::zeros());
     let (mut ff, mut gain) = (SVector::zeros(), SMatrix::zeros());
     let out = StageOutput {
@@ -382,30 +380,7 @@ fn a_reused_stage_workspace_gives_the_result_of_a_fresh_one() {
     first.hessian.at_mut(0).hess_uu = -SMatrix::identity() * 1e3;
     let second = one_stage::<36, 12>(&mut rng);
     let run = |p: &LqProblem<36, 12>, isa: Isa, work: Option<&mut StageWork<36, 12>>| {
-        let inp = StageInput {
-            a: &p.a[0],
-            b: &p.b[0],
-            b_through_a: p.b_through_a[0],
-            d: &p.d[0],
-            cost: &p.stage[0],
-            hess: p.hessian.at(0),
-            s_next: &p.terminal.hess_xx,
-            sv_next: &p.terminal.q_x,
-        };
-        let (mut s, mut sv) = (SMatrix::zeros(), SVector::zeros());
-        let (mut ff, mut gain) = (SVector::zeros(), SMatrix::zeros());
-        let out = StageOutput {
-            s: &mut s,
-            sv: &mut sv,
-            ff: &mut ff,
-            gain: &mut gain,
-        };
-        let shifted = match work {
-            Some(w) => riccati_stage_in_with(isa, w, &inp, out),
-            None => riccati_stage_with(isa, &inp, out),
-        }
-        .unwrap();
-        (s, sv, ff, gain, shifted)
+        run_stage(isa, &stage_input(p), work)
     };
     // Both forms of B after both forms: the factored form keeps Y = A'S'A in S's storage.
     let forms = |p: &LqProblem<36, 12>| {
@@ -417,8 +392,9 @@ fn a_reused_stage_workspace_gives_the_result_of_a_fresh_one() {
         for first in forms(&first) {
             for second in forms(&second) {
                 let mut work = Box::<StageWork<36, 12>>::default();
-                assert!(
-                    run(&first, isa, Some(&mut work)).4,
+                assert_eq!(
+                    run(&first, isa, Some(&mut work)).0,
+                    Ok(true),
                     "{isa:?}: the first stage is shifted"
                 );
                 let reused = run(&second, isa, Some(&mut work));
