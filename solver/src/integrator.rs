@@ -1249,24 +1249,14 @@ mod tests {
             a_c: &mut SMatrix<f64, 4, 4>,
             b_c: &mut SMatrix<f64, 4, 1>,
         ) -> SVector<f64, 4> {
-            *a_c = SMatrix::<f64, 4, 4>::new(
-                x[2],
-                0.0,
-                1.0 + x[0],
-                0.0, //
-                0.0,
-                0.0,
-                0.0,
-                1.0, //
-                -x[0].cos(),
-                0.0,
-                -0.2,
-                0.0, //
-                u[0],
-                -1.0,
-                0.3 * x[3],
-                0.3 * x[2],
-            );
+            #[rustfmt::skip]
+            let rows = [
+                x[2],        0.0,  1.0 + x[0], 0.0,
+                0.0,         0.0,  0.0,        1.0,
+                -x[0].cos(), 0.0,  -0.2,       0.0,
+                u[0],        -1.0, 0.3 * x[3], 0.3 * x[2],
+            ];
+            *a_c = SMatrix::<f64, 4, 4>::from_row_slice(&rows);
             *b_c = SMatrix::<f64, 4, 1>::new(0.0, 0.0, 1.0, x[0]);
             self.f(x, u)
         }
@@ -1343,13 +1333,10 @@ mod tests {
                     "{sensitivity:?} B {i}"
                 );
             }
-            assert!(
-                a[1].iter().all(|v| v.is_finite()),
-                "{sensitivity:?}: the retry"
-            );
-            assert!(
-                a[3].iter().all(|v| v.is_nan()) || sensitivity != Sensitivity::BackwardEulerApprox
-            );
+            assert!(a[1].iter().all(|v| v.is_finite()), "{sensitivity:?}");
+            if sensitivity == Sensitivity::BackwardEulerApprox {
+                assert!(a[3].iter().all(|v| v.is_nan()), "the non-finite state");
+            }
         }
     }
 
