@@ -168,8 +168,9 @@ fn benches(c: &mut Criterion) {
     // for all four before the next.
     let (xs, us) = ([x; 4], [u; 4]);
     let (mut a4, mut b4) = ([SMatrix::zeros(); 4], [SMatrix::zeros(); 4]);
+    let mut f4 = [SVector::zeros(); 4];
     g.bench_function("generated_block_of_4", |b| {
-        b.iter(|| gen.f_jac_block(black_box(&xs), black_box(&us), &mut a4, &mut b4))
+        b.iter(|| gen.f_jac_block(black_box(&xs), black_box(&us), &mut f4, &mut a4, &mut b4))
     });
     g.bench_function("runtime_dual_rnea", |b| {
         b.iter(|| runtime.f_jac(black_box(&x), black_box(&u), &mut a, &mut bm))

@@ -465,25 +465,27 @@ impl<'a> Builder<'a> {
                     &self,
                     x: &[::nalgebra::SVector<f64, #nxl>],
                     u: &[::nalgebra::SVector<f64, #nul>],
+                    xdot: &mut [::nalgebra::SVector<f64, #nxl>],
                     a_c: &mut [::nalgebra::SMatrix<f64, #nxl, #nxl>],
                     b_c: &mut [::nalgebra::SMatrix<f64, #nxl, #nul>],
                 ) {
                     let (xk, x_rest) = x.as_chunks::<#k>();
                     let (uk, u_rest) = u.as_chunks::<#k>();
+                    let (fk, f_rest) = xdot.as_chunks_mut::<#k>();
                     let (ak, a_rest) = a_c.as_chunks_mut::<#k>();
                     let (bk, b_rest) = b_c.as_chunks_mut::<#k>();
-                    let mut xdot = [[0.0f64; #nxl]; #k];
-                    for (((x, u), a), b) in xk.iter().zip(uk).zip(ak).zip(bk) {
+                    for ((x, u), ((f, a), b)) in xk.iter().zip(uk).zip(fk.iter_mut().zip(ak).zip(bk)) {
                         f_jac_block(
                             x.each_ref().map(|v| &v.data.0[0]),
                             u.each_ref().map(|v| &v.data.0[0]),
-                            xdot.each_mut(),
+                            f.each_mut().map(|v| &mut v.data.0[0]),
                             a.each_mut().map(|m| &mut m.data.0),
                             b.each_mut().map(|m| &mut m.data.0),
                         );
                     }
-                    for (((x, u), a), b) in x_rest.iter().zip(u_rest).zip(a_rest).zip(b_rest) {
-                        self.f_jac(x, u, a, b);
+                    let rest = f_rest.iter_mut().zip(a_rest).zip(b_rest);
+                    for ((x, u), ((f, a), b)) in x_rest.iter().zip(u_rest).zip(rest) {
+                        *f = self.f_jac(x, u, a, b);
                     }
                 }
             }

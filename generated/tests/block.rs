@@ -1,5 +1,5 @@
 //! The block entry `f_jac_block` (every piece for all states of a block before the next piece) gives
-//! each state's `f_jac` bit for bit, directly and through `ContinuousModel::f_jac_block`, whose
+//! each state's `f_jac` (f, A_c, B_c) bit for bit, directly and through `ContinuousModel::f_jac_block`, whose
 //! blocks of four leave a remainder done one by one.
 
 use gnms_generated::{arm6, cartpole_split, double_pendulum, hyq};
@@ -31,12 +31,14 @@ where
     M: ContinuousModel<NX, NU>,
 {
     let (x, u): (Vec<_>, Vec<_>) = (0..n).map(|k| point::<NX, NU>(k, z)).unzip();
+    let mut f = vec![SVector::<f64, NX>::from_element(f64::NAN); n];
     let mut a = vec![SMatrix::<f64, NX, NX>::from_element(f64::NAN); n];
     let mut b = vec![SMatrix::<f64, NX, NU>::from_element(f64::NAN); n];
-    model.f_jac_block(&x, &u, &mut a, &mut b);
+    model.f_jac_block(&x, &u, &mut f, &mut a, &mut b);
     for k in 0..n {
         let (mut ak, mut bk) = (SMatrix::zeros(), SMatrix::zeros());
-        model.f_jac(&x[k], &u[k], &mut ak, &mut bk);
+        let fk = model.f_jac(&x[k], &u[k], &mut ak, &mut bk);
+        assert_eq!(bits(&f[k]), bits(&fk), "f of state {k} of {n}");
         assert!(
             ak.iter().any(|v| *v != 0.0),
             "state {k}: A_c is not all zero"

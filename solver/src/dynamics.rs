@@ -30,19 +30,22 @@ pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
         0
     }
 
-    /// A_c and B_c at several states, input i's into `a_c[i]`, `b_c[i]` (the four slices have one
-    /// length): the solver linearises blocks of stages. By default [`Self::f_jac`] one after the
-    /// other; generated models run each piece of their straight-line code for a few states before
-    /// the next, which fetches its instructions once per block (the same values bit for bit).
+    /// f, A_c and B_c at several states, input i's into `xdot[i]`, `a_c[i]`, `b_c[i]` (the five
+    /// slices have one length): the solver linearises blocks of stages. By default [`Self::f_jac`]
+    /// one after the other; generated models run each piece of their straight-line code for a few
+    /// states before the next, which fetches its instructions once per block (the same values bit
+    /// for bit).
     fn f_jac_block(
         &self,
         x: &[SVector<f64, NX>],
         u: &[SVector<f64, NU>],
+        xdot: &mut [SVector<f64, NX>],
         a_c: &mut [SMatrix<f64, NX, NX>],
         b_c: &mut [SMatrix<f64, NX, NU>],
     ) {
-        for (((x, u), a), b) in x.iter().zip(u).zip(a_c).zip(b_c) {
-            self.f_jac(x, u, a, b);
+        let out = xdot.iter_mut().zip(a_c).zip(b_c);
+        for ((x, u), ((f, a), b)) in x.iter().zip(u).zip(out) {
+            *f = self.f_jac(x, u, a, b);
         }
     }
 }

@@ -128,6 +128,127 @@ fn substep<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
     }
 }
 
+/// States whose exact sensitivities [`Integrated`] integrates side by side (the solver's blocks of
+/// stages have four), each f_jac of a sub-step's stages one [`ContinuousModel::f_jac_block`] call.
+const LOCKSTEP: usize = 4;
+
+/// Whether four states' sub-step temporaries (A_c, B_c and three sensitivity matrices each, all
+/// NX x (NX + NU)) fit in 256 kB of stack: HyQ's 36 x 48 take 221 kB; larger models go one state
+/// at a time.
+const fn lockstep_fits(nx: usize, nu: usize) -> bool {
+    LOCKSTEP * 4 * nx * (nx + nu) * 8 <= 256 << 10
+}
+
+/// [`substep_sens`] for up to [`LOCKSTEP`] states at once (state i: `x[i]`, `u[i]`, `phi_x[i]`,
+/// `phi_u[i]`), every f_jac of a stage point taken for all of them in one block; each state sees the
+/// operations of [`substep_sens`] in the same order, so the results are its results bit for bit.
+#[allow(clippy::too_many_arguments)]
+fn substep_sens_lockstep<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
+    m: &M,
+    scheme: Scheme,
+    x: &mut [SVector<f64, NX>],
+    u: &[SVector<f64, NU>],
+    h: f64,
+    phi_x: &mut [SMatrix<f64, NX, NX>],
+    phi_u: &mut [SMatrix<f64, NX, NU>],
+    first: bool,
+) {
+    let n = x.len().min(LOCKSTEP);
+    let mut k = [SVector::<f64, NX>::zeros(); LOCKSTEP];
+    let mut a = [SMatrix::<f64, NX, NX>::zeros(); LOCKSTEP];
+    let mut b = [SMatrix::<f64, NX, NU>::zeros(); LOCKSTEP];
+    let first_stage = |a: &SMatrix<f64, NX, NX>,
+                       b: &SMatrix<f64, NX, NU>,
+                       px: &SMatrix<f64, NX, NX>,
+                       pu: &SMatrix<f64, NX, NU>| {
+        if first {
+            (*a, *b)
+        } else {
+            (prod_x(a, px), prod_u(a, pu, b))
+        }
+    };
+    let stage_point = |yx: &mut SMatrix<f64, NX, NX>,
+                       yu: &mut SMatrix<f64, NX, NU>,
+                       c: f64,
+                       px: &SMatrix<f64, NX, NX>,
+                       pu: &SMatrix<f64, NX, NU>| {
+        *yx *= c;
+        *yx += px;
+        *yu *= c;
+        *yu += pu;
+    };
+    match scheme {
+        Scheme::Euler => {
+            m.f_jac_block(&x[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
+            for i in 0..n {
+                let (dkx, dku) = first_stage(&a[i], &b[i], &phi_x[i], &phi_u[i]);
+                phi_x[i] += dkx * h;
+                phi_u[i] += dku * h;
+                x[i] += k[i] * h;
+            }
+        }
+        Scheme::Rk4 => {
+            // Per state: the stage point of the sensitivities (y), the accumulated k2 + k3 (acc)
+            // and k1 (kept for the final sum), as in `substep_sens`.
+            let mut yx = [SMatrix::<f64, NX, NX>::zeros(); LOCKSTEP];
+            let mut yu = [SMatrix::<f64, NX, NU>::zeros(); LOCKSTEP];
+            let mut acc_x = [SMatrix::<f64, NX, NX>::zeros(); LOCKSTEP];
+            let mut acc_u = [SMatrix::<f64, NX, NU>::zeros(); LOCKSTEP];
+            let mut k1x = [SMatrix::<f64, NX, NX>::zeros(); LOCKSTEP];
+            let mut k1u = [SMatrix::<f64, NX, NU>::zeros(); LOCKSTEP];
+            let mut ks = [[SVector::<f64, NX>::zeros(); LOCKSTEP]; 3];
+            let mut y = [SVector::<f64, NX>::zeros(); LOCKSTEP];
+            m.f_jac_block(&x[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
+            for i in 0..n {
+                (k1x[i], k1u[i]) = first_stage(&a[i], &b[i], &phi_x[i], &phi_u[i]);
+                (yx[i], yu[i]) = (k1x[i], k1u[i]);
+                stage_point(&mut yx[i], &mut yu[i], 0.5 * h, &phi_x[i], &phi_u[i]);
+                ks[0][i] = k[i];
+                y[i] = x[i] + k[i] * (0.5 * h);
+            }
+            m.f_jac_block(&y[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
+            for i in 0..n {
+                acc_x[i] = prod_x(&a[i], &yx[i]);
+                acc_u[i] = prod_u(&a[i], &yu[i], &b[i]);
+                yx[i].copy_from(&acc_x[i]);
+                yu[i].copy_from(&acc_u[i]);
+                stage_point(&mut yx[i], &mut yu[i], 0.5 * h, &phi_x[i], &phi_u[i]);
+                ks[1][i] = k[i];
+                y[i] = x[i] + k[i] * (0.5 * h);
+            }
+            m.f_jac_block(&y[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
+            for i in 0..n {
+                // k3's sensitivities replace the stage point once read.
+                let (k3x, k3u) = (prod_x(&a[i], &yx[i]), prod_u(&a[i], &yu[i], &b[i]));
+                acc_x[i] += &k3x;
+                acc_u[i] += &k3u;
+                (yx[i], yu[i]) = (k3x, k3u);
+                stage_point(&mut yx[i], &mut yu[i], h, &phi_x[i], &phi_u[i]);
+                ks[2][i] = k[i];
+                y[i] = x[i] + k[i] * h;
+            }
+            m.f_jac_block(&y[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
+            let w = h / 6.0;
+            for i in 0..n {
+                let k4x = prod_x(&a[i], &yx[i]);
+                let k4u = prod_u(&a[i], &yu[i], &b[i]);
+                acc_x[i] *= 2.0;
+                acc_x[i] += &k1x[i];
+                acc_x[i] += &k4x;
+                acc_x[i] *= w;
+                phi_x[i] += &acc_x[i];
+                acc_u[i] *= 2.0;
+                acc_u[i] += &k1u[i];
+                acc_u[i] += &k4u;
+                acc_u[i] *= w;
+                phi_u[i] += &acc_u[i];
+                let (k1, k2, k3) = (ks[0][i], ks[1][i], ks[2][i]);
+                x[i] += (k1 + (k2 + k3) * 2.0 + k[i]) * w;
+            }
+        }
+    }
+}
+
 /// From this many states on, the sensitivity products go to the register-blocked kernels of
 /// [`crate::kernels`] (several times faster than nalgebra's fixed-size operators at 36 states); below it
 /// nalgebra's inlined code is faster than a dispatched call.
@@ -595,6 +716,32 @@ impl<M> Integrated<M> {
             gauss_jordan(a, b, lead)
         }
     }
+
+    /// Exact sensitivities of the stages of a block, [`LOCKSTEP`] at a time through
+    /// [`substep_sens_lockstep`]: A_n, B_n bit for bit those of one stage at a time.
+    fn exact_lockstep<const NX: usize, const NU: usize>(
+        &self,
+        x: &[SVector<f64, NX>],
+        u: &[SVector<f64, NU>],
+        a: &mut [SMatrix<f64, NX, NX>],
+        b: &mut [SMatrix<f64, NX, NU>],
+    ) where
+        M: ContinuousModel<NX, NU>,
+    {
+        let h = self.h();
+        let chunks = (a.chunks_mut(LOCKSTEP)).zip(b.chunks_mut(LOCKSTEP));
+        for ((x, u), (a, b)) in x.chunks(LOCKSTEP).zip(u.chunks(LOCKSTEP)).zip(chunks) {
+            let mut y = [SVector::<f64, NX>::zeros(); LOCKSTEP];
+            let y = &mut y[..x.len()];
+            y.copy_from_slice(x);
+            a.iter_mut().for_each(|a| a.fill_with_identity());
+            b.iter_mut().for_each(|b| b.fill(0.0));
+            for i in 0..self.settings.substeps {
+                let (a, b) = (&mut *a, &mut *b);
+                substep_sens_lockstep(&self.model, self.settings.scheme, y, u, h, a, b, i == 0);
+            }
+        }
+    }
 }
 
 impl<M, const NX: usize, const NU: usize> DiscreteDynamics<NX, NU> for Integrated<M>
@@ -660,10 +807,19 @@ where
         b: &mut [SMatrix<f64, NX, NU>],
         factored: &mut [bool],
     ) {
-        if self.settings.sensitivity != Sensitivity::BackwardEulerApprox {
-            return factored_one_by_one(self, n0, x, u, a, b, factored);
+        match self.settings.sensitivity {
+            Sensitivity::BackwardEulerApprox => {}
+            Sensitivity::Exact if lockstep_fits(NX, NU) => {
+                factored.fill(false);
+                return self.exact_lockstep(x, u, a, b);
+            }
+            _ => return factored_one_by_one(self, n0, x, u, a, b, factored),
         }
-        self.model.f_jac_block(x, u, a, b);
+        let mut f = [SVector::<f64, NX>::zeros(); LOCKSTEP];
+        let chunks = (a.chunks_mut(LOCKSTEP)).zip(b.chunks_mut(LOCKSTEP));
+        for ((x, u), (a, b)) in x.chunks(LOCKSTEP).zip(u.chunks(LOCKSTEP)).zip(chunks) {
+            self.model.f_jac_block(x, u, &mut f[..x.len()], a, b);
+        }
         let lead = self.model.positions();
         let models = a.iter_mut().zip(b.iter_mut()).zip(factored.iter_mut());
         for ((x, u), ((a, b), t)) in x.iter().zip(u).zip(models) {
@@ -1297,15 +1453,17 @@ mod tests {
         };
         assert!(!restricted(1), "the leading block of state 1 is singular");
         assert!(restricted(0));
-        for sensitivity in [
-            Sensitivity::BackwardEulerApprox,
-            Sensitivity::Exact,
-            Sensitivity::ForwardEulerApprox,
-        ] {
+        let kinds = [
+            (Sensitivity::BackwardEulerApprox, Scheme::Rk4),
+            (Sensitivity::Exact, Scheme::Rk4),
+            (Sensitivity::Exact, Scheme::Euler),
+            (Sensitivity::ForwardEulerApprox, Scheme::Rk4),
+        ];
+        for (sensitivity, scheme) in kinds {
             let d = Integrated::new(
                 Mech4,
                 IntegratorSettings {
-                    scheme: Scheme::Rk4,
+                    scheme,
                     substeps: 2,
                     dt,
                     sensitivity,
@@ -1320,8 +1478,12 @@ mod tests {
                 let (mut ai, mut bi) = (SMatrix::zeros(), SMatrix::zeros());
                 let ti = d.sensitivities_factored(7 + i, &x[i], &u[i], &mut ai, &mut bi);
                 assert_eq!(t[i], ti, "{sensitivity:?} stage {i}");
-                // Bit for bit, NaN included.
-                let bits = |m: &[f64]| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                // Bit for bit, and NaN where it is NaN (its sign and payload are not specified:
+                // LLVM may commute the operands of an addition).
+                let bits = |m: &[f64]| {
+                    let bits = |v: &f64| if v.is_nan() { u64::MAX } else { v.to_bits() };
+                    m.iter().map(bits).collect::<Vec<_>>()
+                };
                 assert_eq!(
                     bits(a[i].as_slice()),
                     bits(ai.as_slice()),
