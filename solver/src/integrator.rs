@@ -139,11 +139,19 @@ const fn lockstep_fits(nx: usize, nu: usize) -> bool {
     LOCKSTEP * 4 * nx * (nx + nu) * 8 <= 256 << 10
 }
 
-/// [`substep_sens`] for up to [`LOCKSTEP`] states at once (state i: `x[i]`, `u[i]`, `phi_x[i]`,
-/// `phi_u[i]`), every f_jac of a stage point taken for all of them in one block; each state sees the
-/// operations of [`substep_sens`] in the same order, so the results are its results bit for bit.
-#[allow(clippy::too_many_arguments)]
-fn substep_sens_lockstep<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
+/// One sub-step of the state and of the sensitivities (Phi_x, Phi_u) with respect to the interval's
+/// initial state and control, for up to L states side by side (state i: `x[i]`, `u[i]`, `phi_x[i]`,
+/// `phi_u[i]`), every f_jac of a stage point taken for all of them in one
+/// [`ContinuousModel::f_jac_block`]. Each stage derivative of the scheme is differentiated by the
+/// chain rule: for k_i = f(y_i, u) with y_i = x + c_i h k_{i-1}, dk_i = A_c(y_i) dy_i + B_c(y_i) du.
+/// A state's operations do not depend on L or on the other states: bit for bit [`substep_sens`].
+#[allow(clippy::too_many_arguments)] // private helper; bundling the state would only obscure the recursion
+fn substep_sens_lockstep<
+    M: ContinuousModel<NX, NU>,
+    const NX: usize,
+    const NU: usize,
+    const L: usize,
+>(
     m: &M,
     scheme: Scheme,
     x: &mut [SVector<f64, NX>],
@@ -153,10 +161,13 @@ fn substep_sens_lockstep<M: ContinuousModel<NX, NU>, const NX: usize, const NU: 
     phi_u: &mut [SMatrix<f64, NX, NU>],
     first: bool,
 ) {
-    let n = x.len().min(LOCKSTEP);
-    let mut k = [SVector::<f64, NX>::zeros(); LOCKSTEP];
-    let mut a = [SMatrix::<f64, NX, NX>::zeros(); LOCKSTEP];
-    let mut b = [SMatrix::<f64, NX, NU>::zeros(); LOCKSTEP];
+    let n = x.len().min(L);
+    let mut k = [SVector::<f64, NX>::zeros(); L];
+    let mut a = [SMatrix::<f64, NX, NX>::zeros(); L];
+    let mut b = [SMatrix::<f64, NX, NU>::zeros(); L];
+    // On the first sub-step Phi_x = I and Phi_u = 0, so the first stage derivatives are A_c and B_c
+    // themselves: skipping those two products saves a quarter of the RK4 sensitivity work (and gives
+    // the same numbers, since A I = A and A 0 + B = B exactly).
     let first_stage = |a: &SMatrix<f64, NX, NX>,
                        b: &SMatrix<f64, NX, NU>,
                        px: &SMatrix<f64, NX, NX>,
@@ -188,16 +199,20 @@ fn substep_sens_lockstep<M: ContinuousModel<NX, NU>, const NX: usize, const NU: 
             }
         }
         Scheme::Rk4 => {
-            // Per state: the stage point of the sensitivities (y), the accumulated k2 + k3 (acc)
-            // and k1 (kept for the final sum), as in `substep_sens`.
-            let mut yx = [SMatrix::<f64, NX, NX>::zeros(); LOCKSTEP];
-            let mut yu = [SMatrix::<f64, NX, NU>::zeros(); LOCKSTEP];
-            let mut acc_x = [SMatrix::<f64, NX, NX>::zeros(); LOCKSTEP];
-            let mut acc_u = [SMatrix::<f64, NX, NU>::zeros(); LOCKSTEP];
-            let mut k1x = [SMatrix::<f64, NX, NX>::zeros(); LOCKSTEP];
-            let mut k1u = [SMatrix::<f64, NX, NU>::zeros(); LOCKSTEP];
-            let mut ks = [[SVector::<f64, NX>::zeros(); LOCKSTEP]; 3];
-            let mut y = [SVector::<f64, NX>::zeros(); LOCKSTEP];
+            // The matrix recursions run in place on a few stack matrices per state instead of a
+            // fresh temporary per operator (at 36x48 those copies cost as much as a third of the
+            // products): the stage point of the sensitivities (y), the accumulated k2 + k3 (acc)
+            // and k1 (kept for the final sum). Every entry sees the same operations in the same
+            // order as Phi + (k1 + (k2 + k3) 2 + k4) h/6 with the stage points Phi + c h k_i, so the
+            // results are bit for bit those of the operator form.
+            let mut yx = [SMatrix::<f64, NX, NX>::zeros(); L];
+            let mut yu = [SMatrix::<f64, NX, NU>::zeros(); L];
+            let mut acc_x = [SMatrix::<f64, NX, NX>::zeros(); L];
+            let mut acc_u = [SMatrix::<f64, NX, NU>::zeros(); L];
+            let mut k1x = [SMatrix::<f64, NX, NX>::zeros(); L];
+            let mut k1u = [SMatrix::<f64, NX, NU>::zeros(); L];
+            let mut ks = [[SVector::<f64, NX>::zeros(); L]; 3];
+            let mut y = [SVector::<f64, NX>::zeros(); L];
             m.f_jac_block(&x[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
             for i in 0..n {
                 (k1x[i], k1u[i]) = first_stage(&a[i], &b[i], &phi_x[i], &phi_u[i]);
@@ -285,9 +300,7 @@ fn prod_u<const NX: usize, const NU: usize>(
     }
 }
 
-/// One sub-step of the state and of the sensitivities (Phi_x, Phi_u) with respect to the interval's
-/// initial state and control. Each stage derivative of the scheme is differentiated by the chain rule:
-/// for k_i = f(y_i, u) with y_i = x + c_i h k_{i-1}, dk_i = A_c(y_i) dy_i + B_c(y_i) du.
+/// [`substep_sens_lockstep`] for one state, returning its end state.
 #[inline]
 #[allow(clippy::too_many_arguments)] // private helper; bundling the state would only obscure the recursion
 fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
@@ -300,86 +313,14 @@ fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
     phi_u: &mut SMatrix<f64, NX, NU>,
     first: bool,
 ) -> SVector<f64, NX> {
-    // On the first sub-step Phi_x = I and Phi_u = 0, so the first stage derivatives are A_c and B_c
-    // themselves: skipping those two products saves a quarter of the RK4 sensitivity work (and gives the
-    // same numbers, since A I = A and A 0 + B = B exactly).
-    let first_stage = |a: &SMatrix<f64, NX, NX>,
-                       b: &SMatrix<f64, NX, NU>,
-                       px: &SMatrix<f64, NX, NX>,
-                       pu: &SMatrix<f64, NX, NU>| {
-        if first {
-            (*a, *b)
-        } else {
-            (prod_x(a, px), prod_u(a, pu, b))
-        }
-    };
-    let mut a = SMatrix::<f64, NX, NX>::zeros();
-    let mut b = SMatrix::<f64, NX, NU>::zeros();
-    match scheme {
-        Scheme::Euler => {
-            let k = m.f_jac(x, u, &mut a, &mut b);
-            let (dkx, dku) = first_stage(&a, &b, phi_x, phi_u);
-            *phi_x += dkx * h;
-            *phi_u += dku * h;
-            x + k * h
-        }
-        Scheme::Rk4 => {
-            // The matrix recursions run in place on a few stack matrices instead of a fresh
-            // temporary per operator (at 36x48 those copies cost as much as a third of the
-            // products). Every entry sees the same operations in the same order as
-            // Phi + (k1 + (k2 + k3) 2 + k4) h/6 with the stage points Phi + c h k_i, so the
-            // results are bit for bit those of the operator form.
-            let k1 = m.f_jac(x, u, &mut a, &mut b);
-            let (k1x, k1u) = first_stage(&a, &b, phi_x, phi_u);
-            // y = Phi + c k (stage point of the sensitivities), written into `yx`, `yu`.
-            let (mut yx, mut yu) = (k1x, k1u);
-            let stage_point = |yx: &mut SMatrix<f64, NX, NX>,
-                               yu: &mut SMatrix<f64, NX, NU>,
-                               c: f64,
-                               px: &SMatrix<f64, NX, NX>,
-                               pu: &SMatrix<f64, NX, NU>| {
-                *yx *= c;
-                *yx += px;
-                *yu *= c;
-                *yu += pu;
-            };
-            stage_point(&mut yx, &mut yu, 0.5 * h, phi_x, phi_u);
-
-            let y2 = x + k1 * (0.5 * h);
-            let k2 = m.f_jac(&y2, u, &mut a, &mut b);
-            // acc = k2, then k2 + k3, then (k2 + k3) 2 + k1 + k4.
-            let mut acc_x = prod_x(&a, &yx);
-            let mut acc_u = prod_u(&a, &yu, &b);
-            yx.copy_from(&acc_x);
-            yu.copy_from(&acc_u);
-            stage_point(&mut yx, &mut yu, 0.5 * h, phi_x, phi_u);
-
-            let y3 = x + k2 * (0.5 * h);
-            let k3 = m.f_jac(&y3, u, &mut a, &mut b);
-            let (mut k3x, mut k3u) = (prod_x(&a, &yx), prod_u(&a, &yu, &b));
-            acc_x += &k3x;
-            acc_u += &k3u;
-            stage_point(&mut k3x, &mut k3u, h, phi_x, phi_u);
-
-            let y4 = x + k3 * h;
-            let k4 = m.f_jac(&y4, u, &mut a, &mut b);
-            let k4x = prod_x(&a, &k3x);
-            let k4u = prod_u(&a, &k3u, &b);
-
-            let w = h / 6.0;
-            acc_x *= 2.0;
-            acc_x += &k1x;
-            acc_x += &k4x;
-            acc_x *= w;
-            *phi_x += &acc_x;
-            acc_u *= 2.0;
-            acc_u += &k1u;
-            acc_u += &k4u;
-            acc_u *= w;
-            *phi_u += &acc_u;
-            x + (k1 + (k2 + k3) * 2.0 + k4) * w
-        }
-    }
+    let mut y = [*x];
+    let (u, phi_x, phi_u) = (
+        std::slice::from_ref(u),
+        std::slice::from_mut(phi_x),
+        std::slice::from_mut(phi_u),
+    );
+    substep_sens_lockstep::<M, NX, NU, 1>(m, scheme, &mut y, u, h, phi_x, phi_u, first);
+    y[0]
 }
 
 /// Gauss-Jordan elimination with partial pivoting: `m` := m^-1 in place and `rhs` := m^-1 rhs, false
@@ -738,7 +679,16 @@ impl<M> Integrated<M> {
             b.iter_mut().for_each(|b| b.fill(0.0));
             for i in 0..self.settings.substeps {
                 let (a, b) = (&mut *a, &mut *b);
-                substep_sens_lockstep(&self.model, self.settings.scheme, y, u, h, a, b, i == 0);
+                substep_sens_lockstep::<M, NX, NU, LOCKSTEP>(
+                    &self.model,
+                    self.settings.scheme,
+                    y,
+                    u,
+                    h,
+                    a,
+                    b,
+                    i == 0,
+                );
             }
         }
     }
