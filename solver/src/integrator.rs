@@ -144,7 +144,7 @@ const fn lockstep_fits(nx: usize, nu: usize) -> bool {
 /// `phi_u[i]`), every f_jac of a stage point taken for all of them in one
 /// [`ContinuousModel::f_jac_block`]. Each stage derivative of the scheme is differentiated by the
 /// chain rule: for k_i = f(y_i, u) with y_i = x + c_i h k_{i-1}, dk_i = A_c(y_i) dy_i + B_c(y_i) du.
-/// A state's operations do not depend on L or on the other states: bit for bit [`substep_sens`].
+/// A state's operations do not depend on L or on the other states: one lane gives the same bits.
 #[allow(clippy::too_many_arguments)] // private helper; bundling the state would only obscure the recursion
 fn substep_sens_lockstep<
     M: ContinuousModel<NX, NU>,
@@ -161,6 +161,7 @@ fn substep_sens_lockstep<
     phi_u: &mut [SMatrix<f64, NX, NU>],
     first: bool,
 ) {
+    debug_assert!(x.len() <= L, "{} states for {L} lanes", x.len());
     let n = x.len().min(L);
     let mut k = [SVector::<f64, NX>::zeros(); L];
     let mut a = [SMatrix::<f64, NX, NX>::zeros(); L];
@@ -298,29 +299,6 @@ fn prod_u<const NX: usize, const NU: usize>(
     } else {
         a * p + b
     }
-}
-
-/// [`substep_sens_lockstep`] for one state, returning its end state.
-#[inline]
-#[allow(clippy::too_many_arguments)] // private helper; bundling the state would only obscure the recursion
-fn substep_sens<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
-    m: &M,
-    scheme: Scheme,
-    x: &SVector<f64, NX>,
-    u: &SVector<f64, NU>,
-    h: f64,
-    phi_x: &mut SMatrix<f64, NX, NX>,
-    phi_u: &mut SMatrix<f64, NX, NU>,
-    first: bool,
-) -> SVector<f64, NX> {
-    let mut y = [*x];
-    let (u, phi_x, phi_u) = (
-        std::slice::from_ref(u),
-        std::slice::from_mut(phi_x),
-        std::slice::from_mut(phi_u),
-    );
-    substep_sens_lockstep::<M, NX, NU, 1>(m, scheme, &mut y, u, h, phi_x, phi_u, first);
-    y[0]
 }
 
 /// Gauss-Jordan elimination with partial pivoting: `m` := m^-1 in place and `rhs` := m^-1 rhs, false
@@ -584,14 +562,11 @@ impl<M> Integrated<M> {
         let dt = self.settings.dt;
         match self.settings.sensitivity {
             Sensitivity::Exact => {
-                let h = self.h();
-                a.fill_with_identity();
-                b.fill(0.0);
-                let mut y = *x;
-                for i in 0..self.settings.substeps {
-                    y = substep_sens(&self.model, self.settings.scheme, &y, u, h, a, b, i == 0);
-                }
-                return Some(y);
+                let mut y = [*x];
+                let (x, u) = (std::slice::from_ref(x), std::slice::from_ref(u));
+                let (a, b) = (std::slice::from_mut(a), std::slice::from_mut(b));
+                self.exact_lanes::<NX, NU, 1>(x, u, a, b, &mut y);
+                return Some(y[0]);
             }
             Sensitivity::ForwardEulerApprox => {
                 self.model.f_jac(x, u, a, b);
@@ -658,8 +633,31 @@ impl<M> Integrated<M> {
         }
     }
 
-    /// Exact sensitivities of the stages of a block, [`LOCKSTEP`] at a time through
-    /// [`substep_sens_lockstep`]: A_n, B_n bit for bit those of one stage at a time.
+    /// The exact sensitivities of up to L stages side by side (stage i from `x[i]`, `u[i]` into
+    /// `a[i]`, `b[i]`, its end state into `end[i]`), through [`substep_sens_lockstep`].
+    fn exact_lanes<const NX: usize, const NU: usize, const L: usize>(
+        &self,
+        x: &[SVector<f64, NX>],
+        u: &[SVector<f64, NU>],
+        a: &mut [SMatrix<f64, NX, NX>],
+        b: &mut [SMatrix<f64, NX, NU>],
+        end: &mut [SVector<f64, NX>],
+    ) where
+        M: ContinuousModel<NX, NU>,
+    {
+        let h = self.h();
+        end.copy_from_slice(x);
+        a.iter_mut().for_each(|a| a.fill_with_identity());
+        b.iter_mut().for_each(|b| b.fill(0.0));
+        let scheme = self.settings.scheme;
+        for i in 0..self.settings.substeps {
+            let (a, b) = (&mut *a, &mut *b);
+            substep_sens_lockstep::<M, NX, NU, L>(&self.model, scheme, end, u, h, a, b, i == 0);
+        }
+    }
+
+    /// Exact sensitivities of the stages of a block, [`LOCKSTEP`] at a time: A_n, B_n bit for bit
+    /// those of one stage at a time (one lane of the same recursion).
     fn exact_lockstep<const NX: usize, const NU: usize>(
         &self,
         x: &[SVector<f64, NX>],
@@ -669,27 +667,10 @@ impl<M> Integrated<M> {
     ) where
         M: ContinuousModel<NX, NU>,
     {
-        let h = self.h();
+        let mut end = [SVector::<f64, NX>::zeros(); LOCKSTEP];
         let chunks = (a.chunks_mut(LOCKSTEP)).zip(b.chunks_mut(LOCKSTEP));
         for ((x, u), (a, b)) in x.chunks(LOCKSTEP).zip(u.chunks(LOCKSTEP)).zip(chunks) {
-            let mut y = [SVector::<f64, NX>::zeros(); LOCKSTEP];
-            let y = &mut y[..x.len()];
-            y.copy_from_slice(x);
-            a.iter_mut().for_each(|a| a.fill_with_identity());
-            b.iter_mut().for_each(|b| b.fill(0.0));
-            for i in 0..self.settings.substeps {
-                let (a, b) = (&mut *a, &mut *b);
-                substep_sens_lockstep::<M, NX, NU, LOCKSTEP>(
-                    &self.model,
-                    self.settings.scheme,
-                    y,
-                    u,
-                    h,
-                    a,
-                    b,
-                    i == 0,
-                );
-            }
+            self.exact_lanes::<NX, NU, LOCKSTEP>(x, u, a, b, &mut end[..x.len()]);
         }
     }
 }
