@@ -6,9 +6,10 @@
 //! matrix sizes (const generics), as register-blocked loops on column-major storage that LLVM
 //! vectorises, and are compiled three times: for AVX-512, for AVX2 + FMA and for the baseline. The
 //! variant is chosen at run time from the CPU (`is_x86_feature_detected!`, cached by std), so the
-//! speed does not depend on `-C target-cpu=native`. Everything is allocation-free and in safe Rust;
-//! the only `unsafe` is calling a `#[target_feature]` function after checking that the CPU has the
-//! feature, which is exactly that function's safety contract.
+//! speed does not depend on `-C target-cpu=native`. Everything is allocation-free and in safe Rust
+//! but for calling a `#[target_feature]` function after checking that the CPU has the feature
+//! (exactly that function's safety contract) and the vector loads and stores of the AVX-512
+//! transposes (`tiles`), each on an array of the vector's length.
 //!
 //! Layout used throughout: an `SMatrix<f64, R, C>` stores `[[f64; R]; C]`, column after column
 //! (`m.data.0[j][i]` is entry (i, j)), so a column is a contiguous array that the microkernel loads
@@ -423,10 +424,16 @@ impl<const NX: usize, const NU: usize> StageWork<NX, NU> {
 }
 
 /// S = C + sym(Q) - Q on the upper triangle, mirrored: for C = Q + M with M's upper triangle
-/// computed, this is sym(Q) + M as a symmetric matrix, in one pass over the strided entries.
+/// computed, this is sym(Q) + M as a symmetric matrix, in one pass over the strided entries (in
+/// register tiles for AVX-512, W = 8).
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-fn sym_mirror_upper<const N: usize>(c: &mut [[f64; N]; N], q: &[[f64; N]; N]) {
+fn sym_mirror_upper<const W: usize, const N: usize>(c: &mut [[f64; N]; N], q: &[[f64; N]; N]) {
+    #[cfg(target_arch = "x86_64")]
+    if W >= 8 {
+        // SAFETY: W = 8 is the AVX-512 variant's, which runs only where avx512f was detected.
+        return unsafe { tiles::mirror(c, Some(q), 0) };
+    }
     // Two passes, each writing contiguous columns (so LLVM vectorises them, the strided side as
     // gathers); as one pass writing both (i, j) and (j, i) it stayed scalar.
     for j in 0..N {
@@ -434,7 +441,7 @@ fn sym_mirror_upper<const N: usize>(c: &mut [[f64; N]; N], q: &[[f64; N]; N]) {
             c[j][i] += 0.5 * (q[i][j] - q[j][i]);
         }
     }
-    mirror_upper(c);
+    mirror_upper::<W, N>(c, 0);
 }
 
 /// How many leading rows of a column-major matrix are exactly zero in every column (a NaN is not
@@ -447,24 +454,285 @@ fn leading_zero_rows<const R: usize, const C: usize>(m: &[[f64; R]; C]) -> usize
         .unwrap_or(R)
 }
 
-/// Copies the upper triangle of a square matrix onto its lower triangle.
+/// Copies the upper triangle of a square matrix onto its lower triangle, in the columns from `from`
+/// on (the trailing block that a product reading only those columns needs).
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // c[j][i] = c[i][j]: both index orders are needed
-fn mirror_upper<const N: usize>(c: &mut [[f64; N]; N]) {
-    for j in 0..N {
+fn mirror_upper<const W: usize, const N: usize>(c: &mut [[f64; N]; N], from: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if W >= 8 {
+        // SAFETY: as in `sym_mirror_upper`.
+        return unsafe { tiles::mirror(c, None, from) };
+    }
+    for j in from..N {
         for i in j + 1..N {
             c[j][i] = c[i][j];
         }
     }
 }
 
-/// out = m^T. Element by element: with AVX-512, LLVM turns the strided side into gathers, and
-/// tiles of 4 x 4 written for shuffles measured slower still (36 x 36 plus 36 x 12 in 0.25 us).
+/// out = m^T, element by element: LLVM turns the strided side into gathers with AVX-512 (where the
+/// stage uses `tiles` instead), and portable loops over 4 x 4 tiles measured slower still.
 #[inline(always)]
 fn transpose_into<const R: usize, const C: usize>(m: &[[f64; R]; C], out: &mut [[f64; C]; R]) {
+    transpose_rows_into::<1, R, C>(m, out, 0)
+}
+
+/// [`transpose_into`] of the rows from `from` on (columns of `out`; the others are left as they
+/// were, for a reader that skips them).
+#[inline(always)]
+fn transpose_rows_into<const W: usize, const R: usize, const C: usize>(
+    m: &[[f64; R]; C],
+    out: &mut [[f64; C]; R],
+    from: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if W >= 8 {
+        // SAFETY: as in `sym_mirror_upper`.
+        return unsafe { tiles::transpose(m, out, from) };
+    }
     for (j, col) in m.iter().enumerate() {
-        for (i, v) in col.iter().enumerate() {
+        for (i, v) in col.iter().enumerate().skip(from) {
             out[i][j] = *v;
+        }
+    }
+}
+
+/// Transposes and mirrors for the AVX-512 variant, in 8 x 8 tiles of zmm registers (4 x 4 of ymm
+/// where 8 do not fit, single entries where 4 do not): LLVM compiles the element-by-element loops
+/// to gathers, and a tile of shuffles (8 loads, 24 shuffles, 8 stores) replaces 8 gathers. The
+/// results are bit for bit those of the loops.
+#[cfg(target_arch = "x86_64")]
+mod tiles {
+    use std::arch::x86_64::*;
+
+    /// The tiles covering from..n as (start, size): 8s, then a 4, then 1s.
+    #[inline(always)]
+    fn spans(from: usize, n: usize) -> impl Iterator<Item = (usize, usize)> {
+        let mut i = from;
+        std::iter::from_fn(move || {
+            let w = match n.saturating_sub(i) {
+                0 => return None,
+                1..=3 => 1,
+                4..=7 => 4,
+                _ => 8,
+            };
+            i += w;
+            Some((i - w, w))
+        })
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn load8(v: &[f64]) -> __m512d {
+        let v: &[f64; 8] = v[..8].try_into().unwrap();
+        // SAFETY: `v` is 8 readable f64.
+        unsafe { _mm512_loadu_pd(v.as_ptr()) }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn store8(v: &mut [f64], x: __m512d) {
+        let v: &mut [f64; 8] = (&mut v[..8]).try_into().unwrap();
+        // SAFETY: `v` is 8 writable f64.
+        unsafe { _mm512_storeu_pd(v.as_mut_ptr(), x) }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn load4(v: &[f64]) -> __m256d {
+        let v: &[f64; 4] = v[..4].try_into().unwrap();
+        // SAFETY: `v` is 4 readable f64.
+        unsafe { _mm256_loadu_pd(v.as_ptr()) }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn store4(v: &mut [f64], x: __m256d) {
+        let v: &mut [f64; 4] = (&mut v[..4]).try_into().unwrap();
+        // SAFETY: `v` is 4 writable f64.
+        unsafe { _mm256_storeu_pd(v.as_mut_ptr(), x) }
+    }
+
+    /// The transpose of the 8 x 8 matrix with rows r: unpacks of row pairs, then two-source
+    /// permutes of 128-bit lanes, then of 256-bit halves.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn t8(r: [__m512d; 8]) -> [__m512d; 8] {
+        let t: [__m512d; 8] = std::array::from_fn(|k| {
+            let (a, b) = (r[k & !1], r[k | 1]);
+            if k % 2 == 0 {
+                _mm512_unpacklo_pd(a, b)
+            } else {
+                _mm512_unpackhi_pd(a, b)
+            }
+        });
+        let lo = _mm512_set_epi64(13, 12, 5, 4, 9, 8, 1, 0);
+        let hi = _mm512_set_epi64(15, 14, 7, 6, 11, 10, 3, 2);
+        // u[4h + c]: columns c and c + 4 of rows 4h..4h + 4.
+        let u: [__m512d; 8] = std::array::from_fn(|k| {
+            let (h, c) = (k / 4 * 4, k % 4);
+            let idx = if c < 2 { lo } else { hi };
+            _mm512_permutex2var_pd(t[h + c % 2], idx, t[h + 2 + c % 2])
+        });
+        std::array::from_fn(|k| {
+            let (a, b) = (u[k % 4], u[4 + k % 4]);
+            if k < 4 {
+                _mm512_shuffle_f64x2::<0b01_00_01_00>(a, b)
+            } else {
+                _mm512_shuffle_f64x2::<0b11_10_11_10>(a, b)
+            }
+        })
+    }
+
+    /// The transpose of the 4 x 4 matrix with rows r.
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn t4(r: [__m256d; 4]) -> [__m256d; 4] {
+        let t0 = _mm256_unpacklo_pd(r[0], r[1]);
+        let t1 = _mm256_unpackhi_pd(r[0], r[1]);
+        let t2 = _mm256_unpacklo_pd(r[2], r[3]);
+        let t3 = _mm256_unpackhi_pd(r[2], r[3]);
+        [
+            _mm256_permute2f128_pd::<0x20>(t0, t2),
+            _mm256_permute2f128_pd::<0x20>(t1, t3),
+            _mm256_permute2f128_pd::<0x31>(t0, t2),
+            _mm256_permute2f128_pd::<0x31>(t1, t3),
+        ]
+    }
+
+    /// out[i][j] = m[j][i] for m's rows i0..i0 + h and columns j0..j0 + w.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn block<const R: usize, const C: usize>(
+        m: &[[f64; R]; C],
+        out: &mut [[f64; C]; R],
+        (i0, h): (usize, usize),
+        (j0, w): (usize, usize),
+    ) {
+        if h == 8 && w == 8 {
+            let r = t8(std::array::from_fn(|k| load8(&m[j0 + k][i0..])));
+            for (k, v) in r.into_iter().enumerate() {
+                store8(&mut out[i0 + k][j0..], v);
+            }
+        } else if h >= 4 && w >= 4 {
+            for i in (i0..i0 + h).step_by(4) {
+                for j in (j0..j0 + w).step_by(4) {
+                    let r = t4(std::array::from_fn(|k| load4(&m[j + k][i..])));
+                    for (k, v) in r.into_iter().enumerate() {
+                        store4(&mut out[i + k][j..], v);
+                    }
+                }
+            }
+        } else {
+            for j in j0..j0 + w {
+                for i in i0..i0 + h {
+                    out[i][j] = m[j][i];
+                }
+            }
+        }
+    }
+
+    /// out = m^T on m's rows from `from` on, and the few before it down to a multiple of 4 (whole
+    /// tiles).
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn transpose<const R: usize, const C: usize>(
+        m: &[[f64; R]; C],
+        out: &mut [[f64; C]; R],
+        from: usize,
+    ) {
+        for i in spans(from / 4 * 4, R) {
+            for j in spans(0, C) {
+                block(m, out, i, j);
+            }
+        }
+    }
+
+    /// c(i, j) += (q(j, i) - q(i, j)) / 2 on the strict upper triangle of the square block at
+    /// (i0, j0) of size 8 (lanes below `k` of column k), as zmm rows of the block's columns.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn sym_part<const N: usize>(
+        c: [__m512d; 8],
+        q: &[[f64; N]; N],
+        (i0, j0): (usize, usize),
+        diagonal: bool,
+    ) -> [__m512d; 8] {
+        let qt = t8(std::array::from_fn(|k| load8(&q[i0 + k][j0..])));
+        std::array::from_fn(|k| {
+            let d = _mm512_sub_pd(qt[k], load8(&q[j0 + k][i0..]));
+            let v = _mm512_add_pd(c[k], _mm512_mul_pd(_mm512_set1_pd(0.5), d));
+            let upper = if diagonal { (1u8 << k) - 1 } else { !0 };
+            _mm512_mask_blend_pd(upper, c[k], v)
+        })
+    }
+
+    /// The upper triangle of c copied onto the lower in the columns from `from` on (and the few
+    /// before it down to a multiple of 4); with `q`, c(i, j) += (q(j, i) - q(i, j)) / 2 on the
+    /// strict upper triangle first.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn mirror<const N: usize>(
+        c: &mut [[f64; N]; N],
+        q: Option<&[[f64; N]; N]>,
+        from: usize,
+    ) {
+        let from = from / 4 * 4;
+        for (jb, (j0, w)) in spans(from, N).enumerate() {
+            for (ib, (i0, h)) in spans(from, N).enumerate().take(jb + 1) {
+                let diagonal = ib == jb;
+                if h == 8 && w == 8 {
+                    let mut v: [__m512d; 8] = std::array::from_fn(|k| load8(&c[j0 + k][i0..]));
+                    if let Some(q) = q {
+                        v = sym_part(v, q, (i0, j0), diagonal);
+                        for (k, v) in v.iter().enumerate() {
+                            store8(&mut c[j0 + k][i0..], *v);
+                        }
+                    }
+                    let t = t8(v);
+                    for (k, t) in t.into_iter().enumerate() {
+                        // On the diagonal only the lanes below k of column k.
+                        let lower = if diagonal {
+                            !((2u16 << k) - 1) as u8
+                        } else {
+                            !0
+                        };
+                        let o = if diagonal { v[k] } else { t };
+                        store8(&mut c[i0 + k][j0..], _mm512_mask_blend_pd(lower, o, t));
+                    }
+                    continue;
+                }
+                if !diagonal && h >= 4 && w >= 4 {
+                    for i in (i0..i0 + h).step_by(4) {
+                        for j in (j0..j0 + w).step_by(4) {
+                            let mut v: [__m256d; 4] =
+                                std::array::from_fn(|k| load4(&c[j + k][i..]));
+                            if let Some(q) = q {
+                                let qt = t4(std::array::from_fn(|k| load4(&q[i + k][j..])));
+                                for (k, v) in v.iter_mut().enumerate() {
+                                    let d = _mm256_sub_pd(qt[k], load4(&q[j + k][i..]));
+                                    *v = _mm256_add_pd(*v, _mm256_mul_pd(_mm256_set1_pd(0.5), d));
+                                    store4(&mut c[j + k][i..], *v);
+                                }
+                            }
+                            for (k, t) in t4(v).into_iter().enumerate() {
+                                store4(&mut c[i + k][j..], t);
+                            }
+                        }
+                    }
+                    continue;
+                }
+                for j in j0..j0 + w {
+                    let rows = if diagonal { i0..j } else { i0..i0 + h };
+                    if let Some(q) = q {
+                        for i in rows.clone() {
+                            c[j][i] += 0.5 * (q[i][j] - q[j][i]);
+                        }
+                    }
+                    for i in rows {
+                        c[i][j] = c[j][i];
+                    }
+                }
+            }
         }
     }
 }
@@ -733,6 +1001,9 @@ pub struct NonFiniteH;
 /// product S'B drops out, a symmetric mirror comes in (6.03 against 6.26 us per stage at 36 / 12,
 /// min of 400 alternated sweeps). G's leading zero rows (HyQ's 18 position rows) are skipped in
 /// Y G, G'(Y G) and G'(A' sv): 5.96-6.04 against 6.26-6.36 us for the same sweep with G dense.
+/// Y is mirrored only on the trailing block Y G reads, only G's non-zero rows are transposed, and
+/// the AVX-512 variant transposes and mirrors in register tiles (`tiles`), where LLVM's loops were
+/// gathers: 5.61-5.65 against 6.11-6.16 us per stage (same sweep, one binary, alternated).
 #[inline(always)]
 fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>(
     work: &mut StageWork<NX, NU>,
@@ -765,8 +1036,8 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     // A', the left factor of every product with A': transposed after the product above has
     // brought A into L1 (transposed first, the cache misses on A were exposed in the strided copy
     // instead of overlapping with the FMAs).
-    transpose_into(a, &mut at.0);
-    transpose_into(&ch.hess_ux.data.0, &mut gt.0);
+    transpose_rows_into::<W, NX, NX>(a, &mut at.0, 0);
+    transpose_rows_into::<W, NU, NX>(&ch.hess_ux.data.0, &mut gt.0, 0);
     hb.0 = ch.hess_uu.data.0;
     let mut h = Line(c.q_u.data.0[0]);
     // A' sv, when B = A G already needed for h.
@@ -783,10 +1054,10 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
         // Y = A'PA (symmetric) in S's storage, PB := Y G = A'S'B, G' = P' + PB, H = sym(R + G'PB),
         // h = q_u + G'(A' sv): B'S'B = G'A'S'A G, and Y is the S-update's term anyway.
         product::<NX, NX, NX, W, FMA>(&at.0, &Plain(&pa.0), s, Accum::Set, true);
-        mirror_upper(s);
+        mirror_upper::<W, NX>(s, zero);
         let yg = One::<NX, NX, _, false>(s, &Plain(b), zero);
         product_t::<NX, NU, W, FMA>(&yg, &mut pb.0, Accum::Set, false);
-        transpose_into(b, &mut bt.0);
+        transpose_rows_into::<W, NX, NU>(b, &mut bt.0, zero);
         for (gj, pj) in gt.0.iter_mut().zip(&pb.0) {
             for (g, p) in gj.iter_mut().zip(pj) {
                 *g += p;
@@ -797,15 +1068,18 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     } else {
         // PB = S'B, G' = P' + A'PB, H = sym(R + B'PB), h = q_u + B' sv.
         product::<NX, NX, NU, W, FMA>(s_next, &Plain(b), &mut pb.0, Accum::Set, false);
-        transpose_into(b, &mut bt.0);
+        transpose_rows_into::<W, NX, NU>(b, &mut bt.0, 0);
         product::<NX, NX, NU, W, FMA>(&at.0, &Plain(&pb.0), &mut gt.0, Accum::Add, false);
         gemv::<NU, NX, FMA>(&bt.0, &sv.0, &mut h.0, Accum::Add);
     }
     let gyg = One::<NU, NX, _, false>(&bt.0, &Plain(&pb.0), zero);
     product_t::<NU, NU, W, FMA>(&gyg, &mut hb.0, Accum::Add, false);
-    for j in 0..NU {
-        for i in 0..NU {
-            hm.0[j][i] = 0.5 * (hb.0[j][i] + hb.0[i][j]);
+    // H = (Hb + Hb') / 2 with Hb' transposed into H's storage first (the strided reads in place
+    // were gathers).
+    transpose_rows_into::<W, NU, NU>(&hb.0, &mut hm.0, 0);
+    for (hj, bj) in hm.0.iter_mut().zip(&hb.0) {
+        for (h, b) in hj.iter_mut().zip(bj) {
+            *h = 0.5 * (*b + *h);
         }
     }
 
@@ -851,10 +1125,10 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
         product::<NX, NU, NX, W, FMA>(&lt_tau.0, &Transposed(&lt.0), s, Accum::Sub, true);
         gemv::<NX, NU, FMA>(&lt_tau.0, &l, svo, Accum::Sub);
     }
-    sym_mirror_upper(s, q);
+    sym_mirror_upper::<W, NX>(s, q);
 
     out.ff.data.0[0] = l;
-    transpose_into(&lt.0, &mut out.gain.data.0);
+    transpose_rows_into::<W, NX, NU>(&lt.0, &mut out.gain.data.0, 0);
     Ok(tau > 0.0)
 }
 
@@ -1024,7 +1298,7 @@ pub fn at_s_a_with<const N: usize, const M: usize>(
     transpose_into(&a.data.0, &mut at);
     dispatch!(isa, nn(&s.data.0, &a.data.0, &mut t, Accum::Set, false));
     dispatch!(isa, nn(&at, &t, &mut out.data.0, Accum::Set, true));
-    mirror_upper(&mut out.data.0);
+    mirror_upper::<1, M>(&mut out.data.0, 0);
 }
 
 /// B^T S A for any S (B is N x P, A is N x M): (B^T S) first, the order of the Riccati sweep.

@@ -134,6 +134,63 @@ fn symmetric_products_match_nalgebra_and_are_exactly_symmetric() {
     assert_close(&c, &(a.transpose() * s * a), "A'SA 7x13");
 }
 
+/// The AVX-512 transpose and mirrors (W = 8, register tiles) against the element loops (W = 1),
+/// bit for bit, at the stage's sizes and at sizes and starts that leave tiles of 4 and single rows.
+fn check_tiles<const R: usize, const C: usize>(rng: &mut Rng, from: usize) {
+    let m = rng.mat::<R, C>().data.0;
+    let out0 = rng.mat::<C, R>().data.0;
+    let (mut want, mut got) = (out0, out0);
+    transpose_rows_into::<1, R, C>(&m, &mut want, from);
+    transpose_rows_into::<8, R, C>(&m, &mut got, from);
+    // The tiles may transpose a few rows before `from` too (down to a multiple of 4).
+    for i in from..R {
+        assert_eq!(got[i], want[i], "transpose {R}x{C} from {from}, row {i}");
+    }
+}
+
+fn check_mirrors<const N: usize>(rng: &mut Rng, from: usize) {
+    let c0 = rng.mat::<N, N>().data.0;
+    let mut q = rng.mat::<N, N>().data.0;
+    q[0][N - 1] = f64::NAN;
+    let (mut want, mut got) = (c0, c0);
+    mirror_upper::<1, N>(&mut want, from);
+    mirror_upper::<8, N>(&mut got, from);
+    for j in from..N {
+        assert_eq!(
+            got[j].map(f64::to_bits),
+            want[j].map(f64::to_bits),
+            "mirror {N} col {j}"
+        );
+    }
+    let (mut want, mut got) = (c0, c0);
+    sym_mirror_upper::<1, N>(&mut want, &q);
+    sym_mirror_upper::<8, N>(&mut got, &q);
+    assert_eq!(
+        got.map(|c| c.map(f64::to_bits)),
+        want.map(|c| c.map(f64::to_bits)),
+        "sym {N}"
+    );
+}
+
+#[test]
+fn register_tile_transposes_and_mirrors_match_the_loops_bit_for_bit() {
+    if Isa::detect() != Isa::Avx512 {
+        return;
+    }
+    let mut rng = Rng(31);
+    check_tiles::<36, 36>(&mut rng, 0);
+    check_tiles::<36, 12>(&mut rng, 18);
+    check_tiles::<12, 36>(&mut rng, 0);
+    check_tiles::<12, 12>(&mut rng, 0);
+    check_tiles::<13, 7>(&mut rng, 1);
+    check_tiles::<3, 5>(&mut rng, 0);
+    for from in [0, 5, 18] {
+        check_mirrors::<36>(&mut rng, from);
+    }
+    check_mirrors::<13>(&mut rng, 2);
+    check_mirrors::<1>(&mut rng, 0);
+}
+
 #[test]
 fn cholesky_solve_matches_nalgebra_and_rejects_indefinite() {
     let mut rng = Rng(13);
