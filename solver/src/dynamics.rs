@@ -97,6 +97,27 @@ pub trait DiscreteDynamics<const NX: usize, const NU: usize>: Sync {
         false
     }
 
+    /// Whether [`Self::step_factored`] gets the state and the sensitivities out of one computation
+    /// (the linearly implicit Euler's elimination is the backward-Euler one): the solver's rollouts
+    /// then keep them, and the next iteration linearises only the cost. False by default.
+    fn step_yields_sensitivities(&self) -> bool {
+        false
+    }
+
+    /// F(x_n, u_n) with [`Self::sensitivities_factored`]'s A_n and B_n or G_n (true for G_n). By
+    /// default the two one after the other.
+    fn step_factored(
+        &self,
+        n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+    ) -> (SVector<f64, NX>, bool) {
+        let t = self.sensitivities_factored(n, x, u, a, b);
+        (self.step(n, x, u), t)
+    }
+
     /// [`Self::sensitivities_factored`] for the stages n0, n0 + 1, ... of a block (stage n0 + i
     /// from `x[i]`, `u[i]` into `a[i]`, `b[i]`, `factored[i]`; the slices have one length). By
     /// default one stage after the other; [`crate::Integrated`]'s backward Euler takes the

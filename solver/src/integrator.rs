@@ -2,7 +2,8 @@
 //!
 //! [`Integrated`] wraps any [`ContinuousModel`] into a [`DiscreteDynamics`]: one control interval of length
 //! `dt` is integrated with `substeps` steps of an explicit scheme (Euler or classical RK4) under a
-//! zero-order-hold control. The sensitivities A_n = dF/dx, B_n = dF/du come either
+//! zero-order-hold control; or with steps of the linearly implicit Euler, whose elimination is that
+//! of the backward-Euler sensitivities below. The sensitivities A_n = dF/dx, B_n = dF/du come either
 //!
 //! - [`Sensitivity::Exact`]: from the sensitivity ODE dPhi_x/dt = A_c Phi_x, dPhi_u/dt = A_c Phi_u + B_c,
 //!   Phi_x(0) = I, Phi_u(0) = 0, integrated with the *same* scheme and sub-steps as the state, with A_c, B_c
@@ -16,6 +17,9 @@
 //!   with the full `dt`. The toolbox's documented default discretisation (ct-notes: `BACKWARD_EULER`,
 //!   `useSensitivityIntegrator false`): one Jacobian per interval, like the forward-Euler one, but its
 //!   linear model stays stable for stiff contacts where I + dt A_c has eigenvalues outside the unit circle.
+//!   With one step of [`Scheme::LinearImplicitEuler`] per interval it is that step's Jacobian up to
+//!   the terms in the second derivatives of f, and it comes out of the step's own elimination
+//!   ([`DiscreteDynamics::step_factored`]).
 //!
 //! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
 
@@ -30,6 +34,12 @@ pub enum Scheme {
     Euler,
     /// Classical fourth-order Runge-Kutta.
     Rk4,
+    /// Linearly implicit (Rosenbrock) Euler, x + h (I - h A_c)^-1 f with A_c, f at the sub-step's
+    /// start, order 1: one f_jac and one elimination per sub-step. Exact on linear dynamics' stiff
+    /// decays where explicit steps blow up: HyQ's contact dampers (d = 1000 N s/m on feet of a few
+    /// hundred grams) need 1 ms Euler steps, and one 4 ms step of this keeps the trot. Its exact
+    /// sensitivities would need the second derivatives of f, so it takes the approximations.
+    LinearImplicitEuler,
 }
 
 /// How the sensitivities A_n, B_n of one control interval are obtained.
@@ -73,6 +83,11 @@ pub enum IntegratorError {
     InvalidDt(f64),
     #[error("integrator needs at least one sub-step per control interval")]
     ZeroSubsteps,
+    #[error(
+        "exact sensitivities of the linearly implicit Euler need second derivatives of f; \
+         use the backward-Euler approximation (its Jacobian up to those terms)"
+    )]
+    ExactImplicitEuler,
 }
 
 /// A continuous-time model integrated over control intervals of length `dt` (zero-order-hold control).
@@ -83,13 +98,19 @@ pub struct Integrated<M> {
 }
 
 impl<M> Integrated<M> {
-    /// Wraps `model`; rejects a non-positive or non-finite `dt` and zero sub-steps.
+    /// Wraps `model`; rejects a non-positive or non-finite `dt`, zero sub-steps and exact
+    /// sensitivities of the linearly implicit Euler.
     pub fn new(model: M, settings: IntegratorSettings) -> Result<Self, IntegratorError> {
         if !(settings.dt.is_finite() && settings.dt > 0.0) {
             return Err(IntegratorError::InvalidDt(settings.dt));
         }
         if settings.substeps == 0 {
             return Err(IntegratorError::ZeroSubsteps);
+        }
+        if settings.scheme == Scheme::LinearImplicitEuler
+            && settings.sensitivity == Sensitivity::Exact
+        {
+            return Err(IntegratorError::ExactImplicitEuler);
         }
         Ok(Self { model, settings })
     }
@@ -125,7 +146,43 @@ fn substep<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
             let k4 = m.f(&(x + k3 * h), u);
             x + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0)
         }
+        Scheme::LinearImplicitEuler => {
+            let mut a = SMatrix::<f64, NX, NX>::zeros();
+            let mut b = SMatrix::<f64, NX, NU>::zeros();
+            implicit_euler(m, x, u, h, &mut a, &mut b)
+        }
     }
+}
+
+/// One linearly implicit Euler step of length h: x + h (I - h A_c)^-1 f, leaving (I - h A_c)^-1 in
+/// `a` and h B_c in `b` (with h = dt, the backward-Euler A_n and G_n, bit for bit those of
+/// [`Integrated::eliminate`]: the pivots depend on the matrix alone, not on the right-hand side).
+/// As there, the position rows are pivoted first and, if that fails, without the restriction; a
+/// singular I - h A_c gives NaN everywhere.
+fn implicit_euler<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
+    m: &M,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    h: f64,
+    a: &mut SMatrix<f64, NX, NX>,
+    b: &mut SMatrix<f64, NX, NU>,
+) -> SVector<f64, NX> {
+    let lead = m.positions();
+    for lead in [lead, 0].into_iter().take(1 + (lead > 0) as usize) {
+        let f = m.f_jac(x, u, a, b);
+        *a *= -h;
+        for i in 0..NX {
+            a[(i, i)] += 1.0;
+        }
+        *b *= h;
+        let mut r = f;
+        if gauss_jordan(a, &mut r, lead) {
+            return x + r * h;
+        }
+    }
+    a.fill(f64::NAN);
+    b.fill(f64::NAN);
+    SVector::from_element(f64::NAN)
 }
 
 /// States whose exact sensitivities [`Integrated`] integrates side by side (the solver's blocks of
@@ -190,6 +247,9 @@ fn substep_sens_lockstep<
         *yu += pu;
     };
     match scheme {
+        Scheme::LinearImplicitEuler => {
+            unreachable!("`Integrated::new` rejects exact sensitivities of the implicit Euler")
+        }
         Scheme::Euler => {
             m.f_jac_block(&x[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
             for i in 0..n {
@@ -725,6 +785,32 @@ where
     ) -> bool {
         self.sensitivities_with_state(x, u, a, b, true);
         self.settings.sensitivity == Sensitivity::BackwardEulerApprox
+    }
+
+    /// One linearly implicit Euler step per interval with the backward-Euler sensitivities: the
+    /// step's elimination is theirs.
+    fn step_yields_sensitivities(&self) -> bool {
+        self.settings.scheme == Scheme::LinearImplicitEuler
+            && self.settings.substeps == 1
+            && self.settings.sensitivity == Sensitivity::BackwardEulerApprox
+    }
+
+    fn step_factored(
+        &self,
+        n: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        a: &mut SMatrix<f64, NX, NX>,
+        b: &mut SMatrix<f64, NX, NU>,
+    ) -> (SVector<f64, NX>, bool) {
+        if self.step_yields_sensitivities() {
+            return (
+                implicit_euler(&self.model, x, u, self.settings.dt, a, b),
+                true,
+            );
+        }
+        let t = self.sensitivities_factored(n, x, u, a, b);
+        (self.step(n, x, u), t)
     }
 
     /// Backward Euler: the block's A_c, B_c from one [`ContinuousModel::f_jac_block`], then each
@@ -1507,8 +1593,100 @@ mod tests {
         assert!((euler_ratio - 2.0).abs() < 0.1, "euler ratio {euler_ratio}");
     }
 
+    fn implicit(substeps: usize, dt: f64) -> IntegratorSettings {
+        IntegratorSettings {
+            scheme: Scheme::LinearImplicitEuler,
+            substeps,
+            dt,
+            sensitivity: Sensitivity::BackwardEulerApprox,
+        }
+    }
+
+    #[test]
+    fn implicit_euler_is_stable_on_a_stiff_decay_and_first_order() {
+        // x' = -1000 x + u over 10 ms in one step: (x + h u) / (1 + 1000 h), where forward Euler's
+        // factor is 1 - 10.
+        let d = Integrated::new(Linear1(-1000.0), implicit(1, 0.01)).unwrap();
+        let y = d.step(0, &SVector::from([1.0]), &SVector::from([0.5]))[0];
+        assert!((y - 1.005 / 11.0).abs() < 1e-15, "{y}");
+        let lambda: f64 = -2.0;
+        let exact = (lambda * 0.5).exp();
+        let err = |substeps| {
+            let d = Integrated::new(Linear1(lambda), implicit(substeps, 0.5)).unwrap();
+            (d.step(0, &SVector::from([1.0]), &SVector::from([0.0]))[0] - exact).abs()
+        };
+        let ratio = err(40) / err(80);
+        assert!((ratio - 2.0).abs() < 0.1, "ratio {ratio}");
+    }
+
+    #[test]
+    fn implicit_euler_step_solves_its_linear_system() {
+        let (x, u) = (SVector::from([0.3, -0.2, 0.9, 0.4]), SVector::from([0.7]));
+        let h = 0.05;
+        let d = Integrated::new(Mech4, implicit(2, 2.0 * h)).unwrap();
+        let (mut a_c, mut b_c) = (SMatrix::zeros(), SMatrix::zeros());
+        let mut y = x;
+        for _ in 0..2 {
+            let f = Mech4.f_jac(&y, &u, &mut a_c, &mut b_c);
+            let m = SMatrix::<f64, 4, 4>::identity() - a_c * h;
+            y += m.lu().solve(&f).unwrap() * h;
+        }
+        let got = d.step(0, &x, &u);
+        assert!((got - y).amax() < 1e-14, "{got} against {y}");
+    }
+
+    #[test]
+    fn one_implicit_step_yields_the_backward_euler_sensitivities_bit_for_bit() {
+        let dt = 0.1;
+        // An ordinary state, one whose position block is singular (v0 = 1 / dt: the retry), and
+        // one that is not finite.
+        let states = [
+            [0.3, -0.2, 0.9, 0.4],
+            [0.3, -0.2, 10.0, 0.4],
+            [0.3, f64::NAN, 0.9, 0.4],
+        ];
+        let u = SVector::from([0.7]);
+        let d = Integrated::new(Mech4, implicit(1, dt)).unwrap();
+        assert!(d.step_yields_sensitivities());
+        let bits = |m: &[f64]| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for x in states.map(SVector::from) {
+            let (mut a, mut g) = (SMatrix::zeros(), SMatrix::zeros());
+            let (next, factored) = d.step_factored(0, &x, &u, &mut a, &mut g);
+            let (mut a2, mut g2) = (SMatrix::zeros(), SMatrix::zeros());
+            assert!(factored && d.sensitivities_factored(0, &x, &u, &mut a2, &mut g2));
+            assert_eq!(bits(a.as_slice()), bits(a2.as_slice()), "A at {x}");
+            assert_eq!(bits(g.as_slice()), bits(g2.as_slice()), "G at {x}");
+            assert_eq!(
+                bits(next.as_slice()),
+                bits(d.step(0, &x, &u).as_slice()),
+                "x+ at {x}"
+            );
+        }
+        // Only one step per interval with these sensitivities is one computation.
+        for (s, k) in [
+            (Sensitivity::BackwardEulerApprox, 2),
+            (Sensitivity::ForwardEulerApprox, 1),
+        ] {
+            let settings = IntegratorSettings {
+                sensitivity: s,
+                ..implicit(k, dt)
+            };
+            assert!(!Integrated::new(Mech4, settings)
+                .unwrap()
+                .step_yields_sensitivities());
+        }
+    }
+
     #[test]
     fn bad_settings_are_errors() {
+        let s = IntegratorSettings {
+            sensitivity: Sensitivity::Exact,
+            ..implicit(1, 0.1)
+        };
+        assert_eq!(
+            Integrated::new(Pendulum, s).unwrap_err(),
+            IntegratorError::ExactImplicitEuler
+        );
         let s = IntegratorSettings::rk4(0.0);
         assert_eq!(
             Integrated::new(Pendulum, s).unwrap_err(),

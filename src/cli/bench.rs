@@ -7,8 +7,11 @@
 //!   backtracking line search; the NMPC experiment's controller model, backward-Euler
 //!   sensitivities A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per stage) with 7 Euler sub-steps
 //!   for the state, full steps (the cheapest setting that keeps the closed-loop trot up under all
-//!   four algorithms); and the same sensitivities with 4 Euler sub-steps, the cheapest with which
-//!   iLQR-GNMS(25) alone keeps it up. Each sample
+//!   four algorithms); the same sensitivities with 4 Euler sub-steps, the cheapest with which
+//!   iLQR-GNMS(25) alone keeps it up with explicit steps; and one linearly implicit Euler step per
+//!   stage, which keeps it up under all four and yields those sensitivities with the step (the
+//!   rollout does the linearisation's f_jac and elimination, the next iteration models the cost
+//!   alone). Each sample
 //!   re-initialises the solver from the guess and times the first iteration (median and 90th
 //!   percentile); `phases_ms` splits the median sample into the solver's phases;
 //! - `per_stage_us`: the cheapest mode's iteration time divided by N, for N from 100 to 10000
@@ -50,8 +53,9 @@ pub struct BenchArgs {
     /// Write the results as JSON to PATH (`-`: standard output, the table then goes to stderr).
     #[arg(long)]
     pub json: Option<String>,
-    /// Only run the iteration of this mode (`euler`, `rk4`, `backward-euler`: Fig. 7's model, or
-    /// `backward-euler-x4`: the cheapest for iLQR-GNMS(25)) for
+    /// Only run the iteration of this mode (`euler`, `rk4`, `backward-euler`: Fig. 7's model,
+    /// `backward-euler-x4`: the cheapest explicit one for iLQR-GNMS(25), or `implicit-euler`: one
+    /// linearly implicit Euler step per stage) for
     /// `--seconds`, then print its median phases: a steady load for `perf record` or callgrind.
     #[arg(long, value_name = "MODE")]
     pub repeat: Option<String>,
@@ -237,6 +241,7 @@ impl Mode {
         let scheme = match self.scheme {
             Scheme::Euler => "euler",
             Scheme::Rk4 => "rk4",
+            Scheme::LinearImplicitEuler => "implicit-euler",
         };
         match self.sensitivity {
             Sensitivity::Exact => format!("{scheme} x{} exact", self.substeps),
@@ -258,11 +263,16 @@ fn problem(
     mode: Mode,
 ) -> Result<(HyqProblem, gnms::solver::InitialGuess<NX, NU>), Box<dyn std::error::Error>> {
     let robot = trot::robot()?;
-    // The stand is settled with RK4 at the same sub-step (stable wherever the mode is).
+    // The stand is settled with RK4 at the same sub-step (stable wherever the mode is), or for the
+    // implicit Euler at the explicit Euler's (one RK4 step of 4 ms is not stable).
+    let settle = match mode.scheme {
+        Scheme::LinearImplicitEuler => CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS,
+        _ => mode.substeps,
+    };
     let config = TrotConfig {
         duration: stages as f64 * DT,
         dt: DT,
-        substeps: mode.substeps,
+        substeps: settle,
         sensitivity: Sensitivity::Exact,
     };
     let t = trot::trot(&robot, HyqModel, config)?;
@@ -386,9 +396,11 @@ fn load_average() -> Option<f64> {
 /// horizon, the NMPC experiment's controller model (`Fig7Config::default()`: backward-Euler
 /// sensitivities with 7 Euler sub-steps, the cheapest setting with which the closed-loop trot stays
 /// up under all four algorithms) and the cheapest with which it stays up under iLQR-GNMS(25) alone
-/// ([`CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS`] Euler sub-steps, iLQR diverging with it):
-/// `[euler exact, rk4 exact, backward-euler euler x7, backward-euler euler x4]`.
-fn modes() -> Result<[Mode; 4], Box<dyn std::error::Error>> {
+/// ([`CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS`] Euler sub-steps, iLQR diverging with it), and one
+/// linearly implicit Euler step per stage (all four trot with it):
+/// `[euler exact, rk4 exact, backward-euler euler x7, backward-euler euler x4, backward-euler
+/// implicit-euler x1]`.
+fn modes() -> Result<[Mode; 5], Box<dyn std::error::Error>> {
     let cheapest = |scheme| {
         SUBSTEPS
             .iter()
@@ -417,7 +429,13 @@ fn modes() -> Result<[Mode; 4], Box<dyn std::error::Error>> {
         ..backward
     };
     problem(125, cheapest_ms)?;
-    Ok([euler, rk4, backward, cheapest_ms])
+    let implicit = Mode {
+        scheme: Scheme::LinearImplicitEuler,
+        substeps: 1,
+        ..backward
+    };
+    problem(125, implicit)?;
+    Ok([euler, rk4, backward, cheapest_ms, implicit])
 }
 
 /// Euler sub-steps per 4 ms stage of the cheapest controller model (backward-Euler sensitivities)
@@ -427,18 +445,17 @@ fn modes() -> Result<[Mode; 4], Box<dyn std::error::Error>> {
 const CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS: usize = 4;
 
 fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool) -> CliResult {
-    let [euler, rk4, backward, cheapest_ms] = modes()?;
+    let [euler, rk4, backward, cheapest_ms, implicit] = modes()?;
     let mode = match mode {
         "euler" => euler,
         "rk4" => rk4,
         "backward-euler" => backward,
         "backward-euler-x4" => cheapest_ms,
-        other => {
-            return Err(format!(
-                "unknown mode {other}: euler, rk4, backward-euler or backward-euler-x4"
-            )
-            .into())
-        }
+        "implicit-euler" => implicit,
+        other => return Err(format!(
+            "unknown mode {other}: euler, rk4, backward-euler, backward-euler-x4 or implicit-euler"
+        )
+        .into()),
     };
     let mut b = solver(stages, mode, threads, overlap)?;
     first_iteration(&mut b)?;

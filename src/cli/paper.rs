@@ -43,11 +43,14 @@ impl SensitivityArg {
     }
 }
 
-/// The explicit scheme of each sub-step.
+/// The scheme of each sub-step.
 #[derive(Clone, Copy, ValueEnum)]
 pub enum SchemeArg {
     Rk4,
     Euler,
+    /// Linearly implicit Euler, x + h (I - h A_c)^-1 f: stable for the stiff contact dampers, one
+    /// step per stage keeps the trot (with backward-Euler sensitivities, which it then yields).
+    ImplicitEuler,
 }
 
 impl SchemeArg {
@@ -55,6 +58,7 @@ impl SchemeArg {
         match self {
             SchemeArg::Rk4 => Scheme::Rk4,
             SchemeArg::Euler => Scheme::Euler,
+            SchemeArg::ImplicitEuler => Scheme::LinearImplicitEuler,
         }
     }
 }

@@ -70,7 +70,7 @@ pub struct Fig7Config {
     /// which the closed-loop trot stays up under all four algorithms for the 18 s (with 6, iLQR
     /// diverges; RK4 needs 3, i.e. 12 f evaluations against 7; README).
     pub substeps: usize,
-    /// The explicit scheme of those sub-steps.
+    /// The scheme of those sub-steps.
     pub scheme: Scheme,
     /// The controller's sensitivities: by default A = (I - dt A_c)^-1, B = A dt B_c (one Jacobian per
     /// stage, the toolbox's default); exact ones (the sensitivity ODE through every sub-step, 4 K
@@ -434,10 +434,14 @@ impl TrotReference {
 }
 
 /// Optimises the reference trot of [`TrotReference`] for the controller's discretisation in `config`
-/// (always with exact sensitivities: they change the iterations, not the solution).
+/// (with exact sensitivities: they change the iterations, not the solution; the linearly implicit
+/// Euler has none and takes the backward-Euler ones, its Jacobian up to second derivatives of f).
 pub fn optimise_reference(config: &Fig7Config, stand: &Stand) -> Result<TrotReference, Fig7Error> {
     let mut exact = config.clone();
-    exact.sensitivity = Sensitivity::Exact;
+    exact.sensitivity = match config.scheme {
+        Scheme::LinearImplicitEuler => Sensitivity::BackwardEulerApprox,
+        _ => Sensitivity::Exact,
+    };
     let dynamics = mpc_dynamics(&exact)?;
     let stages = (config.reference_duration / config.dt).round() as usize;
     let gait = 2.0 * (trot::SWING_TIME + trot::DOUBLE_SUPPORT_TIME);
