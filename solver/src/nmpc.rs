@@ -44,8 +44,8 @@ use crate::dynamics::DiscreteDynamics;
 use crate::error::SolverError;
 use crate::lq::{forward_sweep, LqProblem, LqSolution};
 use crate::solver::{
-    all_finite, build_pool, linearise_and_sweep, ms, rollout, InitialGuess, PhaseTimes, Policy,
-    Problem,
+    all_finite, build_pool, linearise_and_sweep, ms, rollout, sens_slots, InitialGuess, PhaseTimes,
+    Policy, Problem,
 };
 use crate::variant::{Partition, Variant};
 use nalgebra::{SMatrix, SVector};
@@ -590,6 +590,11 @@ where
             alpha: self.alpha,
             gain: &self.sol.gain,
         };
+        // Sensitivities the steps yield go straight into the LQ data, which the same cycle builds
+        // at the rolled-out point.
+        let lq = &mut self.lq;
+        let sens = (self.problem.dynamics.step_yields_sensitivities())
+            .then(|| sens_slots(&self.partition, &mut lq.a, &mut lq.b, &mut lq.b_through_a));
         if let Some(stage) = rollout(
             self.pool.as_ref(),
             &self.partition,
@@ -597,7 +602,8 @@ where
             self.closed_next.then_some(&policy),
             &mut self.x,
             &mut self.u,
-            &mut self.lq.d,
+            &mut lq.d,
+            sens,
             intervals,
         ) {
             return Err(SolverError::NonFiniteRollout { iteration, stage }.into());
@@ -623,6 +629,7 @@ where
                 &mut self.lq,
                 &mut self.sol,
                 l..n,
+                self.problem.dynamics.step_yields_sensitivities(),
                 k,
             )?;
             times.overlapped_ms += ms(t);
@@ -652,6 +659,7 @@ where
             &mut self.lq,
             &mut self.sol,
             0..l,
+            self.problem.dynamics.step_yields_sensitivities(),
             k,
         )?;
         times.overlapped_ms += ms(t);

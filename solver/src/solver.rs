@@ -341,6 +341,73 @@ struct Workspace<const NX: usize, const NU: usize> {
     stage_slope: Vec<f64>,
     lq: LqProblem<NX, NU>,
     sol: LqSolution<NX, NU>,
+    /// The sensitivities the trial rollouts yield (empty unless the dynamics yield them with the
+    /// step, [`DiscreteDynamics::step_yields_sensitivities`]); swapped into `lq` with the iterate.
+    sens_trial: SensTrial<NX, NU>,
+    /// `lq`'s A_n, B_n (or G_n) are those at (x, u): the rollout that produced the iterate yielded
+    /// them, and the next linearisation only models the cost.
+    sens_current: bool,
+}
+
+/// Per-stage A_n, B_n (or G_n) and whether B_n = A_n G_n, as a rollout yields them.
+#[derive(Debug, Clone, Default)]
+struct SensTrial<const NX: usize, const NU: usize> {
+    a: Vec<SMatrix<f64, NX, NX>>,
+    b: Vec<SMatrix<f64, NX, NU>>,
+    t: Vec<bool>,
+}
+
+impl<const NX: usize, const NU: usize> SensTrial<NX, NU> {
+    /// Slots for N stages, or none.
+    fn new(stages: usize, kept: bool) -> Self {
+        let n = if kept { stages } else { 0 };
+        Self {
+            a: vec![SMatrix::zeros(); n],
+            b: vec![SMatrix::zeros(); n],
+            t: vec![false; n],
+        }
+    }
+
+    /// The slots of each shooting interval of `p`, first interval first (`None`s when none are
+    /// kept).
+    fn intervals<'a>(&'a mut self, p: &'a Partition) -> Vec<Option<SensSlots<'a, NX, NU>>> {
+        if self.a.is_empty() {
+            return (0..p.intervals()).map(|_| None).collect();
+        }
+        sens_slots(p, &mut self.a, &mut self.b, &mut self.t)
+    }
+
+    /// Hands the kept sensitivities to `lq`; whether there were any.
+    fn swap_into(&mut self, lq: &mut LqProblem<NX, NU>) -> bool {
+        if self.a.is_empty() {
+            return false;
+        }
+        std::mem::swap(&mut lq.a, &mut self.a);
+        std::mem::swap(&mut lq.b, &mut self.b);
+        std::mem::swap(&mut lq.b_through_a, &mut self.t);
+        true
+    }
+}
+
+/// One interval's slots for the sensitivities its rollout yields.
+pub(crate) struct SensSlots<'a, const NX: usize, const NU: usize> {
+    a: &'a mut [SMatrix<f64, NX, NX>],
+    b: &'a mut [SMatrix<f64, NX, NU>],
+    t: &'a mut [bool],
+}
+
+/// The per-stage vectors `a`, `b`, `t` (N entries each) cut into the intervals of `p`.
+pub(crate) fn sens_slots<'a, const NX: usize, const NU: usize>(
+    p: &'a Partition,
+    a: &'a mut [SMatrix<f64, NX, NX>],
+    b: &'a mut [SMatrix<f64, NX, NU>],
+    t: &'a mut [bool],
+) -> Vec<Option<SensSlots<'a, NX, NU>>> {
+    interval_slices(p, a)
+        .zip(interval_slices(p, b))
+        .zip(interval_slices(p, t))
+        .map(|((a, b), t)| Some(SensSlots { a, b, t }))
+        .collect()
 }
 
 /// Where the controls inside a shooting interval come from during a rollout:
@@ -425,6 +492,8 @@ where
             stage_slope: vec![0.0; n],
             lq: LqProblem::zeros_with(n, problem.cost.constant_hessian()),
             sol: LqSolution::zeros(n),
+            sens_trial: SensTrial::new(n, problem.dynamics.step_yields_sensitivities()),
+            sens_current: false,
         };
         Ok(Self {
             problem,
@@ -486,6 +555,9 @@ where
             + bytes(&lq.a)
             + bytes(&lq.b)
             + bytes(&lq.b_through_a)
+            + bytes(&ws.sens_trial.a)
+            + bytes(&ws.sens_trial.b)
+            + bytes(&ws.sens_trial.t)
             + bytes(&lq.d)
             + bytes(&lq.stage)
             + match &lq.hessian {
@@ -592,6 +664,7 @@ where
             gain: &ws.sol.gain,
         };
         let closed = guess.feedback.is_some();
+        ws.sens_current = false;
         if let Some(stage) = rollout(
             self.pool.as_ref(),
             &self.partition,
@@ -600,6 +673,7 @@ where
             &mut ws.x_trial,
             &mut ws.u_trial,
             &mut ws.d_trial,
+            Some(ws.sens_trial.intervals(&self.partition)),
             0..self.partition.intervals(),
         ) {
             return Err(SolverError::NonFiniteRollout {
@@ -621,6 +695,7 @@ where
         std::mem::swap(&mut ws.x, &mut ws.x_trial);
         std::mem::swap(&mut ws.u, &mut ws.u_trial);
         std::mem::swap(&mut ws.lq.d, &mut ws.d_trial);
+        ws.sens_current = ws.sens_trial.swap_into(&mut ws.lq);
         let defect_sum = l1_sum(&ws.lq.d);
         let merit_weight = match self.settings.merit_weight {
             MeritWeight::Auto => 0.0,
@@ -762,8 +837,9 @@ fn total_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
 /// `d` holds the defects of the rolled-out intervals: zero inside them and at the end of the last one,
 /// F(x_{e-1}, u_{e-1}) - x_e at every other interval end e (x_e is the next interval's start, which must
 /// be current even when that interval is not rolled out). Stages outside the range are not touched.
-/// Returns the first stage (lowest index, so independent of scheduling) whose state or control is not
-/// finite, if any.
+/// With `sens` (one entry per interval of `p`), the rolled-out intervals' steps also write their
+/// [`DiscreteDynamics::step_factored`] sensitivities there. Returns the first stage (lowest index,
+/// so independent of scheduling) whose state or control is not finite, if any.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
     pool: Option<&rayon::ThreadPool>,
@@ -773,16 +849,27 @@ pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: us
     x: &mut [SVector<f64, NX>],
     u: &mut [SVector<f64, NU>],
     d: &mut [SVector<f64, NX>],
+    sens: Option<Vec<Option<SensSlots<'_, NX, NU>>>>,
     intervals: std::ops::Range<usize>,
 ) -> Option<usize> {
     let (i0, i1) = (intervals.start, intervals.end.min(p.intervals()));
     if i0 >= i1 {
         return None;
     }
+    // Each task takes its interval's slots (by its first stage) out of one lock.
+    let slots = std::sync::Mutex::new(sens.map(|v| {
+        v.into_iter()
+            .enumerate()
+            .filter_map(|(i, k)| k.map(|k| (p.start(i), k)))
+            .collect::<std::collections::BTreeMap<_, _>>()
+    }));
     let run = |xs: &mut [SVector<f64, NX>],
                us: &mut [SVector<f64, NU>],
                ds: &mut [SVector<f64, NX>],
-               s: usize| roll_out_interval(dynamics, policy, xs, us, ds, s);
+               s: usize| {
+        let k = locked(&slots).as_mut().and_then(|m| m.remove(&s));
+        roll_out_interval(dynamics, policy, xs, us, ds, k, s)
+    };
     // Stages [s0, s1) of the range; the short intervals end at `split`, the long ones follow.
     let (s0, s1) = (p.start(i0), p.start(i1));
     let split = (p.short_count() * p.short_len()).clamp(s0, s1);
@@ -827,12 +914,14 @@ fn close_intervals<const NX: usize>(
 
 /// Rolls out one shooting interval whose slices of (x, u, d) are `xs`, `us`, `ds`, `s` its first
 /// stage, as [`rollout`] describes; the first stage whose state or control is not finite, if any.
+#[allow(clippy::too_many_arguments)]
 fn roll_out_interval<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
     dynamics: &D,
     policy: Option<&Policy<'_, NX, NU>>,
     xs: &mut [SVector<f64, NX>],
     us: &mut [SVector<f64, NU>],
     ds: &mut [SVector<f64, NX>],
+    mut sens: Option<SensSlots<'_, NX, NU>>,
     s: usize,
 ) -> Option<usize> {
     let len = xs.len();
@@ -840,7 +929,15 @@ fn roll_out_interval<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usi
         if !all_finite(&xs[j]) || !all_finite(&us[j]) {
             return Some(s + j);
         }
-        let next = dynamics.step(s + j, &xs[j], &us[j]);
+        let next = match &mut sens {
+            Some(k) => {
+                let (next, t) =
+                    dynamics.step_factored(s + j, &xs[j], &us[j], &mut k.a[j], &mut k.b[j]);
+                k.t[j] = t;
+                next
+            }
+            None => dynamics.step(s + j, &xs[j], &us[j]),
+        };
         if j + 1 < len {
             xs[j + 1] = next;
             ds[j].fill(0.0);
@@ -872,6 +969,7 @@ struct TrialInterval<'a, const NX: usize, const NU: usize> {
     d: &'a mut [SVector<f64, NX>],
     cost: &'a mut [f64],
     slope: &'a mut [f64],
+    sens: Option<SensSlots<'a, NX, NU>>,
 }
 
 /// The forward sweep's dx_n, du_n of one interval's stages.
@@ -928,6 +1026,8 @@ where
         stage_slope,
         lq,
         sol,
+        sens_trial,
+        ..
     } = ws;
     let LqSolution {
         ff,
@@ -958,16 +1058,20 @@ where
         .zip(interval_slices(p, d_trial))
         .zip(interval_slices(p, stage_cost))
         .zip(interval_slices(p, stage_slope))
+        .zip(sens_trial.intervals(p))
         .enumerate()
-        .map(|(index, ((((x, u), d), cost), slope))| TrialInterval {
-            index,
-            start: p.start(index),
-            x,
-            u,
-            d,
-            cost,
-            slope,
-        })
+        .map(
+            |(index, (((((x, u), d), cost), slope), sens))| TrialInterval {
+                index,
+                start: p.start(index),
+                x,
+                u,
+                d,
+                cost,
+                slope,
+                sens,
+            },
+        )
         .collect();
     let mut chunks: Vec<_> = interval_slices(p, dx).zip(interval_slices(p, du)).collect();
     // The sweep's output per interval, published as the sweep passes it.
@@ -1018,7 +1122,7 @@ where
                 *ut = u[s + j] + dus[j] * alpha;
             }
         }
-        let blown = roll_out_interval(dynamics, policy, t.x, t.u, t.d, s);
+        let blown = roll_out_interval(dynamics, policy, t.x, t.u, t.d, t.sens, s);
         if blown.is_none() {
             for (j, c) in t.cost.iter_mut().enumerate() {
                 *c = cost.stage(s + j, &t.x[j], &t.u[j]);
@@ -1196,12 +1300,16 @@ where
                 &mut ws.lq,
                 &mut ws.sol,
                 0..n,
+                ws.sens_current,
                 k,
             )?;
             times.overlapped_ms = ms(t);
         }
         false => {
-            approximate(pool, problem, &ws.x, &ws.u, &mut ws.lq, k, &mut times)?;
+            let current = ws.sens_current;
+            approximate(
+                pool, problem, &ws.x, &ws.u, &mut ws.lq, current, k, &mut times,
+            )?;
             let t = Instant::now();
             with_pool_awake(pool, || backward_sweep(&ws.lq, &mut ws.sol)).map_err(|e| {
                 SolverError::NonFiniteCost {
@@ -1305,6 +1413,7 @@ where
     std::mem::swap(&mut ws.x, &mut ws.x_trial);
     std::mem::swap(&mut ws.u, &mut ws.u_trial);
     std::mem::swap(&mut ws.lq.d, &mut ws.d_trial);
+    ws.sens_current = ws.sens_trial.swap_into(&mut ws.lq);
     times.line_search_ms = ms(t_ls);
 
     let defect_sum = l1_sum(&ws.lq.d);
@@ -1347,13 +1456,14 @@ where
 /// The LQ data of every stage at (x, u), phase after phase (`Settings::overlap_backward` off):
 /// sensitivities A_n, B_n (parallel over stages), then the Gauss-Newton cost models (parallel over
 /// stages; R_n must be positive definite) and the terminal model at x_N. Errors name `iteration` and
-/// the lowest offending stage.
+/// the lowest offending stage. With `sensitivities_current`, A_n and B_n are `lq`'s, only checked.
 fn approximate<D, C, const NX: usize, const NU: usize>(
     pool: Option<&rayon::ThreadPool>,
     problem: &Problem<D, C, NX, NU>,
     x: &[SVector<f64, NX>],
     u: &[SVector<f64, NU>],
     lq: &mut LqProblem<NX, NU>,
+    sensitivities_current: bool,
     iteration: usize,
     times: &mut PhaseTimes,
 ) -> Result<(), SolverError>
@@ -1377,7 +1487,9 @@ where
         );
         let block = |k: usize, ((a, b), t): Models<'_, NX, NU>| {
             let (lo, hi) = (k * PIPELINE_BLOCK, k * PIPELINE_BLOCK + a.len());
-            dynamics.sensitivities_factored_block(lo, &x[lo..hi], &u[lo..hi], a, b, t);
+            if !sensitivities_current {
+                dynamics.sensitivities_factored_block(lo, &x[lo..hi], &u[lo..hi], a, b, t);
+            }
             let finite = |(a, b): (&SMatrix<f64, NX, NX>, &SMatrix<f64, NX, NU>)| {
                 all_finite(a) && all_finite(b)
             };
@@ -1590,7 +1702,9 @@ struct Pipeline<'a, I, const NX: usize, const NU: usize> {
 ///
 /// Only the stages `stages` are linearised and swept: with `stages.end` = N the terminal model
 /// too, otherwise the sweep starts from the S, s of stage `stages.end` already in `sol` (the NMPC
-/// loop sweeps its horizon in two parts, the first interval in the feedback phase).
+/// loop sweeps its horizon in two parts, the first interval in the feedback phase). With
+/// `sensitivities_current` the A_n, B_n already in `lq` (a rollout yielded them) are checked and
+/// kept, and only the cost is modelled.
 ///
 /// Every stage does the same arithmetic as [`approximate`] followed by [`backward_sweep`] (the stage
 /// step is [`crate::lq::sweep_stage`], as in [`backward_sweep`]), so the results are bit for bit
@@ -1605,6 +1719,7 @@ pub(crate) fn linearise_and_sweep<D, C, const NX: usize, const NU: usize>(
     lq: &mut LqProblem<NX, NU>,
     sol: &mut LqSolution<NX, NU>,
     stages: std::ops::Range<usize>,
+    sensitivities_current: bool,
     iteration: usize,
 ) -> Result<(), SolverError>
 where
@@ -1630,7 +1745,9 @@ where
     // Linearises a block (sequentially: blocks are the unit of parallelism); its first error.
     let linearise = |blk: &mut Block<'_, NX, NU>| {
         let (lo, hi) = (blk.lo, blk.lo + blk.a.len());
-        dynamics.sensitivities_factored_block(lo, &x[lo..hi], &u[lo..hi], blk.a, blk.b, blk.t);
+        if !sensitivities_current {
+            dynamics.sensitivities_factored_block(lo, &x[lo..hi], &u[lo..hi], blk.a, blk.b, blk.t);
+        }
         let mut first = None;
         for (j, ((a, b), m)) in blk
             .a
@@ -2077,7 +2194,10 @@ mod tests {
 
     /// Everything an iteration leaves behind, as bits: its record's numbers and the iterate, the LQ
     /// solution and the step.
-    fn fingerprint(r: &IterationRecord, s: &Solver<BadSensitivities, BadModels, 2, 1>) -> Vec<u64> {
+    fn fingerprint<D: DiscreteDynamics<2, 1>, C: Cost<2, 1>>(
+        r: &IterationRecord,
+        s: &Solver<D, C, 2, 1>,
+    ) -> Vec<u64> {
         let sol = s.lq_solution();
         let mut v: Vec<u64> = [
             r.cost,
@@ -2109,6 +2229,139 @@ mod tests {
         );
         v.push(sol.regularised as u64);
         v
+    }
+
+    /// The pendulum in one linearly implicit Euler step per stage, counting the linearisations the
+    /// solver asks for; with `offer` off it hides that its steps yield the sensitivities.
+    struct Implicit {
+        inner: Integrated<Pendulum>,
+        offer: bool,
+        linearised: std::sync::atomic::AtomicUsize,
+    }
+
+    impl Implicit {
+        fn new(dt: f64, offer: bool) -> Self {
+            let settings = IntegratorSettings {
+                scheme: crate::integrator::Scheme::LinearImplicitEuler,
+                substeps: 1,
+                dt,
+                sensitivity: crate::integrator::Sensitivity::BackwardEulerApprox,
+            };
+            Self {
+                inner: Integrated::new(Pendulum, settings).unwrap(),
+                offer,
+                linearised: 0.into(),
+            }
+        }
+
+        fn count(&self, n: usize) {
+            self.linearised
+                .fetch_add(n, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+
+    impl DiscreteDynamics<2, 1> for Implicit {
+        fn step(&self, n: usize, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> SVector<f64, 2> {
+            self.inner.step(n, x, u)
+        }
+        fn step_with_sensitivities(
+            &self,
+            n: usize,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            a: &mut SMatrix<f64, 2, 2>,
+            b: &mut SMatrix<f64, 2, 1>,
+        ) -> SVector<f64, 2> {
+            self.count(1);
+            self.inner.step_with_sensitivities(n, x, u, a, b)
+        }
+        fn sensitivities_factored(
+            &self,
+            n: usize,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            a: &mut SMatrix<f64, 2, 2>,
+            b: &mut SMatrix<f64, 2, 1>,
+        ) -> bool {
+            self.count(1);
+            self.inner.sensitivities_factored(n, x, u, a, b)
+        }
+        fn sensitivities_factored_block(
+            &self,
+            n0: usize,
+            x: &[SVector<f64, 2>],
+            u: &[SVector<f64, 1>],
+            a: &mut [SMatrix<f64, 2, 2>],
+            b: &mut [SMatrix<f64, 2, 1>],
+            factored: &mut [bool],
+        ) {
+            self.count(x.len());
+            self.inner
+                .sensitivities_factored_block(n0, x, u, a, b, factored)
+        }
+        fn step_yields_sensitivities(&self) -> bool {
+            self.offer && self.inner.step_yields_sensitivities()
+        }
+        fn step_factored(
+            &self,
+            n: usize,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            a: &mut SMatrix<f64, 2, 2>,
+            b: &mut SMatrix<f64, 2, 1>,
+        ) -> (SVector<f64, 2>, bool) {
+            self.inner.step_factored(n, x, u, a, b)
+        }
+    }
+
+    #[test]
+    fn sensitivities_kept_from_the_rollouts_give_the_relinearised_solve_bit_for_bit() {
+        let (p, guess) = swing_up(16, vec![], vec![]);
+        let run = |offer: bool, threads: usize, overlap: bool, line_search: LineSearch| {
+            let problem = Problem {
+                dynamics: Implicit::new(0.05, offer),
+                cost: p.cost.inner.clone(),
+                x0: p.x0,
+                stages: p.stages,
+            };
+            let settings = Settings {
+                line_search,
+                max_iterations: 6,
+                ..settings(threads, overlap)
+            };
+            let mut s = Solver::new(problem, settings).unwrap();
+            let first = s.initialize(&guess).unwrap();
+            let mut prints = vec![fingerprint(&first, &s)];
+            for _ in 0..6 {
+                match s.iterate().unwrap() {
+                    IterationOutcome::Continue(r) | IterationOutcome::Converged(r) => {
+                        prints.push(fingerprint(&r, &s))
+                    }
+                    IterationOutcome::Stopped(st) => panic!("stopped: {st:?}"),
+                }
+            }
+            let linearised = s
+                .problem()
+                .dynamics
+                .linearised
+                .load(std::sync::atomic::Ordering::Relaxed);
+            (prints, linearised)
+        };
+        for threads in [1, 2] {
+            for overlap in [true, false] {
+                for line_search in [LineSearch::FullStep, LineSearch::default()] {
+                    let what = format!("threads {threads}, overlap {overlap}, {line_search:?}");
+                    let (kept, none) = run(true, threads, overlap, line_search);
+                    let (relinearised, all) = run(false, threads, overlap, line_search);
+                    assert_eq!(kept, relinearised, "{what}");
+                    assert_eq!(
+                        none, 0,
+                        "{what}: the solver linearised {none} stages itself"
+                    );
+                    assert_eq!(all, 6 * 16, "{what}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -1,14 +1,15 @@
 //! One NMPC cycle (prepare + feedback, no shift, measurement = x_0) is one full-step iteration of
 //! Algorithm 1: the same rolled-out iterate, the same LQ solution and the same step, bit for bit, for
-//! every member of the family, with and without the guess's feedback law, on one and two threads; and
-//! k iterations per cycle are k solver iterations.
+//! every member of the family, with and without the guess's feedback law, on one and two threads, with
+//! RK4 and with the linearly implicit Euler (whose rollouts yield the sensitivities: the solver keeps
+//! its trial's, the NMPC loop its cycle's); and k iterations per cycle are k solver iterations.
 
 mod common;
 
 use common::Pendulum;
 use gnms_solver::{
     InitialGuess, Integrated, IntegratorSettings, LineSearch, Nmpc, NmpcError, NmpcSettings,
-    Problem, QuadraticTrackingCost, Settings, Solver, Stationary, Variant,
+    Problem, QuadraticTrackingCost, Scheme, Sensitivity, Settings, Solver, Stationary, Variant,
 };
 use nalgebra::{SMatrix, SVector};
 
@@ -29,8 +30,17 @@ fn cost() -> QuadraticTrackingCost<2, 1> {
     .unwrap()
 }
 
-fn dynamics() -> Integrated<Pendulum> {
-    Integrated::new(Pendulum, IntegratorSettings::rk4(DT)).unwrap()
+fn dynamics(implicit: bool) -> Integrated<Pendulum> {
+    let settings = match implicit {
+        false => IntegratorSettings::rk4(DT),
+        true => IntegratorSettings {
+            scheme: Scheme::LinearImplicitEuler,
+            substeps: 1,
+            dt: DT,
+            sensitivity: Sensitivity::BackwardEulerApprox,
+        },
+    };
+    Integrated::new(Pendulum, settings).unwrap()
 }
 
 const X0: [f64; 2] = [0.2, 0.0];
@@ -55,6 +65,7 @@ fn solver_trace(
     threads: usize,
     feedback: bool,
     iters: usize,
+    implicit: bool,
 ) -> Vec<(
     Vec<SVector<f64, 2>>,
     Vec<SVector<f64, 1>>,
@@ -62,7 +73,7 @@ fn solver_trace(
     gnms_solver::lq::LqSolution<2, 1>,
 )> {
     let problem = Problem {
-        dynamics: dynamics(),
+        dynamics: dynamics(implicit),
         cost: cost(),
         x0: SVector::from(X0),
         stages: N,
@@ -88,9 +99,10 @@ fn nmpc(
     variant: Variant,
     threads: usize,
     per_cycle: usize,
+    implicit: bool,
 ) -> Nmpc<Integrated<Pendulum>, Stationary<QuadraticTrackingCost<2, 1>>, 2, 1> {
     let problem = Problem {
-        dynamics: dynamics(),
+        dynamics: dynamics(implicit),
         cost: Stationary(cost()),
         x0: SVector::from(X0),
         stages: N,
@@ -119,12 +131,13 @@ fn variants() -> [Variant; 5] {
 
 #[test]
 fn one_cycle_is_one_full_step_iteration_bit_for_bit() {
-    for variant in variants() {
+    for (variant, implicit) in variants().into_iter().flat_map(|v| [(v, false), (v, true)]) {
         for threads in [1, 2] {
             for feedback in [false, true] {
-                let what = format!("{variant} threads={threads} feedback={feedback}");
-                let trace = solver_trace(variant, threads, feedback, 3);
-                let mut mpc = nmpc(variant, threads, 1);
+                let what =
+                    format!("{variant} implicit={implicit} threads={threads} feedback={feedback}");
+                let trace = solver_trace(variant, threads, feedback, 3, implicit);
+                let mut mpc = nmpc(variant, threads, 1, implicit);
                 mpc.warm_start(&guess(feedback)).unwrap();
                 for (k, (x, u, d, sol)) in trace.iter().enumerate() {
                     mpc.shift(0).unwrap();
@@ -156,8 +169,8 @@ fn one_cycle_is_one_full_step_iteration_bit_for_bit() {
 #[test]
 fn k_iterations_per_cycle_are_k_solver_iterations() {
     for variant in variants() {
-        let trace = solver_trace(variant, 1, true, 4);
-        let mut mpc = nmpc(variant, 1, 2);
+        let trace = solver_trace(variant, 1, true, 4, false);
+        let mut mpc = nmpc(variant, 1, 2, false);
         mpc.warm_start(&guess(true)).unwrap();
         for cycle in 0..2 {
             mpc.shift(0).unwrap();
@@ -175,7 +188,7 @@ fn k_iterations_per_cycle_are_k_solver_iterations() {
 
 #[test]
 fn phases_out_of_order_and_bad_input_are_typed_errors() {
-    let mut mpc = nmpc(Variant::gnms(), 1, 1);
+    let mut mpc = nmpc(Variant::gnms(), 1, 1, false);
     assert_eq!(mpc.prepare(), Err(NmpcError::NotWarmStarted));
     assert_eq!(mpc.shift(1), Err(NmpcError::NotWarmStarted));
     let mut short = guess(false);
@@ -213,7 +226,7 @@ fn phases_out_of_order_and_bad_input_are_typed_errors() {
         ..NmpcSettings::default()
     };
     let problem = Problem {
-        dynamics: dynamics(),
+        dynamics: dynamics(false),
         cost: Stationary(cost()),
         x0: SVector::from(X0),
         stages: N,
