@@ -369,11 +369,11 @@ fn product_t<const M: usize, const N: usize, const W: usize, const FMA: bool>(
 ) {
     let all = (0, M);
     if W >= 8 {
-        if M > 24 && M % 24 != 0 && !upper {
+        if M > 24 && !M.is_multiple_of(24) && !upper {
             let split = M / 24 * 24;
             product_blocked::<M, N, 24, 4, FMA>(t, c, accum, false, 8, (0, split));
             product_blocked::<M, N, 12, 8, FMA>(t, c, accum, false, 4, (split, M));
-        } else if M < 24 && M % 12 == 0 {
+        } else if M < 24 && M.is_multiple_of(12) {
             product_blocked::<M, N, 12, 8, FMA>(t, c, accum, upper, 4, all)
         } else {
             product_blocked::<M, N, 24, 4, FMA>(t, c, accum, upper, 8, all)

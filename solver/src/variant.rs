@@ -202,9 +202,9 @@ impl Partition {
     pub fn is_start(&self, n: usize) -> bool {
         let split = self.short_count() * self.short_len;
         if n < split {
-            n % self.short_len == 0
+            n.is_multiple_of(self.short_len)
         } else {
-            (n - split) % (self.short_len + 1) == 0
+            (n - split).is_multiple_of(self.short_len + 1)
         }
     }
 }

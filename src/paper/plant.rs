@@ -329,7 +329,7 @@ fn advance<P: ContinuousModel<NX, NU>, T: TaskCost>(
             }
         }
         let u = control(active, *now, ticks_per_stage, x);
-        if *now % ticks_per_stage == 0 {
+        if now.is_multiple_of(ticks_per_stage) {
             let j = *now / ticks_per_stage;
             res.accumulated_cost += task.running(j, x, &u);
             let mut row = [0.0; 16];
