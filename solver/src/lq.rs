@@ -203,9 +203,17 @@ pub fn backward_terminal<const NX: usize, const NU: usize>(
     p: &LqProblem<NX, NU>,
     sol: &mut LqSolution<NX, NU>,
 ) {
-    let n_stages = p.stages();
-    sol.value_hess[n_stages] = (p.terminal.hess_xx + p.terminal.hess_xx.transpose()) * 0.5;
-    sol.value_grad[n_stages] = p.terminal.q_x;
+    terminal_value(&p.terminal, sol);
+}
+
+/// [`backward_terminal`] from the terminal model alone.
+pub(crate) fn terminal_value<const NX: usize, const NU: usize>(
+    t: &TerminalQuadratic<NX>,
+    sol: &mut LqSolution<NX, NU>,
+) {
+    let n_stages = sol.ff.len();
+    sol.value_hess[n_stages] = (t.hess_xx + t.hess_xx.transpose()) * 0.5;
+    sol.value_grad[n_stages] = t.q_x;
     sol.regularised = 0;
 }
 

@@ -347,6 +347,37 @@ struct Workspace<const NX: usize, const NU: usize> {
     /// `lq`'s A_n, B_n (or G_n) are those at (x, u): the rollout that produced the iterate yielded
     /// them, and the next linearisation only models the cost.
     sens_current: bool,
+    /// The next iteration, prepared inside a full-step trial (see [`Prepared`]); `None` where it
+    /// cannot be.
+    next: Option<Prepared<NX, NU>>,
+}
+
+/// The next iteration's cost models and Riccati solution at the trial iterate. With full steps the
+/// trial is the next iterate (unless its rollout fails), and when its steps yield the sensitivities
+/// nothing but the cost models stands between an interval's rollout and the sweep over it: so with
+/// more than one thread the trial's rollouts, last interval first on the sweeping thread, overlap
+/// the next iteration's sweep, which would otherwise run alone (its linearisation is only the cost
+/// models). Only for a constant cost Hessian (the current one serves).
+struct Prepared<const NX: usize, const NU: usize> {
+    stage: Vec<StageQuadratic<NX, NU>>,
+    terminal: crate::cost::TerminalQuadratic<NX>,
+    sol: LqSolution<NX, NU>,
+    /// `stage`, `terminal` and `sol` are those at the current iterate.
+    ready: bool,
+    /// What the preparation found, for the next iteration to report.
+    error: Option<SolverError>,
+}
+
+impl<const NX: usize, const NU: usize> Prepared<NX, NU> {
+    fn new(stages: usize) -> Self {
+        Self {
+            stage: vec![StageQuadratic::default(); stages],
+            terminal: Default::default(),
+            sol: LqSolution::zeros(stages),
+            ready: false,
+            error: None,
+        }
+    }
 }
 
 /// Per-stage A_n, B_n (or G_n) and whether B_n = A_n G_n, as a rollout yields them.
@@ -494,6 +525,12 @@ where
             sol: LqSolution::zeros(n),
             sens_trial: SensTrial::new(n, problem.dynamics.step_yields_sensitivities()),
             sens_current: false,
+            next: (problem.dynamics.step_yields_sensitivities()
+                && problem.cost.constant_hessian()
+                && settings.line_search == LineSearch::FullStep
+                && settings.overlap_backward
+                && settings.threads > 1)
+                .then(|| Prepared::new(n)),
         };
         Ok(Self {
             problem,
@@ -558,6 +595,15 @@ where
             + bytes(&ws.sens_trial.a)
             + bytes(&ws.sens_trial.b)
             + bytes(&ws.sens_trial.t)
+            + ws.next.as_ref().map_or(0, |p| {
+                bytes(&p.stage)
+                    + bytes(&p.sol.ff)
+                    + bytes(&p.sol.gain)
+                    + bytes(&p.sol.value_hess)
+                    + bytes(&p.sol.value_grad)
+                    + bytes(&p.sol.dx)
+                    + bytes(&p.sol.du)
+            })
             + bytes(&lq.d)
             + bytes(&lq.stage)
             + match &lq.hessian {
@@ -665,6 +711,9 @@ where
         };
         let closed = guess.feedback.is_some();
         ws.sens_current = false;
+        if let Some(p) = &mut ws.next {
+            (p.ready, p.error) = (false, None);
+        }
         if let Some(stage) = rollout(
             self.pool.as_ref(),
             &self.partition,
@@ -867,8 +916,8 @@ pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: us
                us: &mut [SVector<f64, NU>],
                ds: &mut [SVector<f64, NX>],
                s: usize| {
-        let k = locked(&slots).as_mut().and_then(|m| m.remove(&s));
-        roll_out_interval(dynamics, policy, xs, us, ds, k, s)
+        let mut k = locked(&slots).as_mut().and_then(|m| m.remove(&s));
+        roll_out_interval(dynamics, policy, xs, us, ds, k.as_mut(), s)
     };
     // Stages [s0, s1) of the range; the short intervals end at `split`, the long ones follow.
     let (s0, s1) = (p.start(i0), p.start(i1));
@@ -921,7 +970,7 @@ fn roll_out_interval<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usi
     xs: &mut [SVector<f64, NX>],
     us: &mut [SVector<f64, NU>],
     ds: &mut [SVector<f64, NX>],
-    mut sens: Option<SensSlots<'_, NX, NU>>,
+    mut sens: Option<&mut SensSlots<'_, NX, NU>>,
     s: usize,
 ) -> Option<usize> {
     let len = xs.len();
@@ -970,6 +1019,23 @@ struct TrialInterval<'a, const NX: usize, const NU: usize> {
     cost: &'a mut [f64],
     slope: &'a mut [f64],
     sens: Option<SensSlots<'a, NX, NU>>,
+    /// The next iteration's cost models of the interval's stages, when it is prepared.
+    models: Option<&'a mut [StageQuadratic<NX, NU>]>,
+}
+
+/// A rolled-out interval of a trial that prepares the next iteration, as the sweep reads it.
+struct Rolled<'a, const NX: usize, const NU: usize> {
+    a: &'a [SMatrix<f64, NX, NX>],
+    b: &'a [SMatrix<f64, NX, NU>],
+    t: &'a [bool],
+    d: &'a [SVector<f64, NX>],
+    m: &'a [StageQuadratic<NX, NU>],
+    /// x_N, from the last interval.
+    end: Option<SVector<f64, NX>>,
+    /// Its rollout failed: nothing is prepared.
+    blown: bool,
+    /// The first error of its stages' models.
+    error: Option<LinearisationError>,
 }
 
 /// The forward sweep's dx_n, du_n of one interval's stages.
@@ -1009,6 +1075,7 @@ fn trial_step<D, C, const NX: usize, const NU: usize>(
     sweep: bool,
     stats: bool,
     auto_merit: bool,
+    prepare: Option<usize>,
 ) -> TrialOutcome
 where
     D: DiscreteDynamics<NX, NU>,
@@ -1027,8 +1094,28 @@ where
         lq,
         sol,
         sens_trial,
+        next,
         ..
     } = ws;
+    // The next iteration (`prepare`: the number of this one) is prepared only by a first trial
+    // in the pool, which also runs the forward sweep.
+    let next = match (prepare, next, pool) {
+        (Some(_), Some(next), Some(_)) if sweep => {
+            next.ready = false;
+            Some(next)
+        }
+        _ => None,
+    };
+    let (next_models, mut next_lq) = match next {
+        Some(Prepared {
+            stage,
+            terminal,
+            sol,
+            ready,
+            error,
+        }) => (Some(stage), Some((terminal, sol, ready, error))),
+        None => (None, None),
+    };
     let LqSolution {
         ff,
         gain,
@@ -1059,9 +1146,13 @@ where
         .zip(interval_slices(p, stage_cost))
         .zip(interval_slices(p, stage_slope))
         .zip(sens_trial.intervals(p))
+        .zip(match next_models {
+            Some(v) => interval_slices(p, v).map(Some).collect(),
+            None => (0..m).map(|_| None).collect::<Vec<_>>(),
+        })
         .enumerate()
         .map(
-            |(index, (((((x, u), d), cost), slope), sens))| TrialInterval {
+            |(index, ((((((x, u), d), cost), slope), sens), models))| TrialInterval {
                 index,
                 start: p.start(index),
                 x,
@@ -1070,9 +1161,14 @@ where
                 cost,
                 slope,
                 sens,
+                models,
             },
         )
         .collect();
+    let preparing = next_lq.is_some();
+    // The intervals handed to the next iteration's sweep.
+    let rolled: Vec<std::sync::OnceLock<Rolled<'_, NX, NU>>> =
+        (0..m).map(|_| std::sync::OnceLock::new()).collect();
     let mut chunks: Vec<_> = interval_slices(p, dx).zip(interval_slices(p, du)).collect();
     // The sweep's output per interval, published as the sweep passes it.
     let swept: Vec<std::sync::OnceLock<SweptInterval<'_, NX, NU>>> =
@@ -1104,7 +1200,22 @@ where
         crate::kernels::mul_vec(&value_hess[i], dx, &mut lambda, Accum::Add);
         lambda.amax()
     };
-    let run = |t: TrialInterval<'_, NX, NU>, (dxs, dus): SweptInterval<'_, NX, NU>| {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    // Set when the sweep has ended, also by a panic.
+    let sweep_ended = AtomicBool::new(false);
+    // The next interval's start x_e + alpha dx_e, as its own task computes it, once the forward
+    // sweep has passed it (None: the sweep panicked before).
+    let next_start = |i: usize| loop {
+        let ended = sweep_ended.load(Ordering::Acquire);
+        if let Some((dxs, _)) = swept[i].get() {
+            break Some(x[p.start(i)] + dxs[0] * alpha);
+        }
+        if ended {
+            break None;
+        }
+        std::hint::spin_loop();
+    };
+    let run = interval_task(|t, (dxs, dus)| {
         let s = t.start;
         let mut lambda_max = 0.0_f64;
         if stats {
@@ -1122,14 +1233,61 @@ where
                 *ut = u[s + j] + dus[j] * alpha;
             }
         }
-        let blown = roll_out_interval(dynamics, policy, t.x, t.u, t.d, t.sens, s);
+        let mut sens = t.sens;
+        let blown = roll_out_interval(dynamics, policy, t.x, t.u, t.d, sens.as_mut(), s);
         if blown.is_none() {
             for (j, c) in t.cost.iter_mut().enumerate() {
                 *c = cost.stage(s + j, &t.x[j], &t.u[j]);
             }
         }
+        // For the next iteration: the interval's defect and its stages' cost models at the trial
+        // iterate (this trial is the next iterate, unless a rollout failed), checked as
+        // `linearise_and_sweep` checks them.
+        if let Some(models) = t.models {
+            let (mut error, mut end, mut failed) = (None, None, blown.is_some());
+            let last = t.d.len() - 1;
+            if !failed {
+                if t.index + 1 < m {
+                    match next_start(t.index + 1) {
+                        Some(x_e) => t.d[last] -= x_e,
+                        None => failed = true,
+                    }
+                } else {
+                    end = Some(t.d[last]);
+                    t.d[last].fill(0.0);
+                }
+            }
+            let (a, b, tb): (&[_], &[_], &[_]) = match sens {
+                Some(k) if !failed => (k.a, k.b, k.t),
+                _ => (&[], &[], &[]),
+            };
+            if !failed {
+                for (j, mq) in models.iter_mut().enumerate() {
+                    let i = s + j;
+                    let e = if !all_finite(&a[j]) || !all_finite(&b[j]) {
+                        Some(LinearisationError::Sensitivities(i))
+                    } else {
+                        checked_stage_quadratic(cost, i, &t.x[j], &t.u[j], mq, None)
+                            .map(|e| LinearisationError::Cost(i, e))
+                    };
+                    error = lower(error, e);
+                }
+            }
+            let done = Rolled {
+                a,
+                b,
+                t: tb,
+                d: t.d,
+                m: models,
+                end,
+                blown: failed,
+                error,
+            };
+            // Only this task sets its interval's slot.
+            let _ = rolled[t.index].set(done);
+        }
         (blown, lambda_max)
-    };
+    });
     let merge = |(b1, l1): (Option<usize>, f64), (b2, l2): (Option<usize>, f64)| {
         let blown = match (b1, b2) {
             (Some(a), Some(b)) => Some(a.min(b)),
@@ -1138,31 +1296,38 @@ where
         (blown, l1.max(l2))
     };
 
-    use std::sync::atomic::{AtomicBool, Ordering};
-    // Set when the sweep has ended, also by a panic.
-    let sweep_ended = AtomicBool::new(false);
-    let queue = std::sync::Mutex::new(tasks.into_iter());
+    let queue = std::sync::Mutex::new(std::collections::VecDeque::from(tasks));
     let found = std::sync::Mutex::new((None, 0.0));
-    // Claims intervals in order, waits (spinning) until the sweep has passed each one, rolls it out.
-    let work = || loop {
-        let Some(t) = locked(&queue).next() else {
-            return;
-        };
-        let slice = loop {
-            // The flag first: it is set after the sweep's last publication, so once it reads set,
-            // a slot still empty means the sweep panicked before this interval.
-            let ended = sweep_ended.load(Ordering::Acquire);
-            if let Some(slice) = swept[t.index].get() {
-                break *slice;
-            }
-            if ended {
+    // Threads that have left `work` (also by a panic).
+    let left = AtomicUsize::new(0);
+    // Claims intervals in order (preparing the next iteration, whose sweep starts from the last
+    // interval, last first), waits (spinning) until the sweep has passed each one, rolls it out.
+    let work = || {
+        let _left = Count(&left);
+        loop {
+            let next = match preparing {
+                true => locked(&queue).pop_back(),
+                false => locked(&queue).pop_front(),
+            };
+            let Some(t) = next else {
                 return;
-            }
-            std::hint::spin_loop();
-        };
-        let r = run(t, slice);
-        let mut f = locked(&found);
-        *f = merge(*f, r);
+            };
+            let slice = loop {
+                // The flag first: it is set after the sweep's last publication, so once it reads set,
+                // a slot still empty means the sweep panicked before this interval.
+                let ended = sweep_ended.load(Ordering::Acquire);
+                if let Some(slice) = swept[t.index].get() {
+                    break *slice;
+                }
+                if ended {
+                    return;
+                }
+                std::hint::spin_loop();
+            };
+            let r = run(t, slice);
+            let mut f = locked(&found);
+            *f = merge(*f, r);
+        }
     };
     match pool {
         None => {
@@ -1172,14 +1337,108 @@ where
             work();
         }
         Some(pool) => pool.in_place_scope(|scope| {
-            for _ in 1..pool.current_num_threads() {
+            let workers = pool.current_num_threads() - 1;
+            for _ in 0..workers {
                 scope.spawn(|_| work());
             }
             if sweep {
                 let _release = Release(&sweep_ended);
                 *dx_end = forward();
             }
-            work();
+            let Some((terminal, sol_next, ready, error)) = next_lq.as_mut() else {
+                return work();
+            };
+            // The next iteration's sweep, chasing the rollouts from the last interval: this
+            // thread rolls out intervals from the back whenever the next one to sweep is not
+            // ready, the others from the front.
+            let mut stage_work = StageWork::<NX, NU>::default();
+            let (mut lin_error, mut sweep_error, mut stop) = (None, None, false);
+            let mut i = m;
+            // This thread's time per interval rolled out and per interval swept so far (a guess
+            // before the first): it rolls out an interval only while the rollouts left would take
+            // the other threads longer than its sweep (or the sweep needs that interval next), so
+            // that the serial sweep keeps pace and ends right after the last rollout. On two
+            // threads, taking one whenever its next interval was not ready made it roll out half
+            // of them and sweep the rest at the end: 1.9 against 1.4-1.6 ms at HyQ's N = 125.
+            let (mut rolled_ms, mut swept_ms, mut own) = (0.0, 0.0, 0);
+            let claim = |i: usize, roll: f64, sweep: f64| {
+                let mut q = locked(&queue);
+                let needed = q.back().is_some_and(|t| t.index + 1 == i);
+                if needed || q.len() as f64 * roll > i as f64 * sweep {
+                    q.pop_back()
+                } else {
+                    None
+                }
+            };
+            while i > 0 {
+                let started = Instant::now();
+                if let Some(r) = rolled[i - 1].get() {
+                    lin_error = lower(lin_error, r.error);
+                    stop |= r.blown;
+                    if let (Some(x_n), false) = (r.end, stop) {
+                        cost.terminal_quadratic(&x_n, terminal);
+                        let finite = terminal.q.is_finite()
+                            && all_finite(&terminal.q_x)
+                            && all_finite(&terminal.hess_xx);
+                        if !finite {
+                            lin_error = lower(lin_error, Some(LinearisationError::Terminal(n)));
+                        }
+                        crate::lq::terminal_value(terminal, sol_next);
+                    }
+                    if !stop && lin_error.is_none() && sweep_error.is_none() {
+                        let s = p.start(i - 1);
+                        for j in (0..r.a.len()).rev() {
+                            let models = StageModels {
+                                a: &r.a[j],
+                                b: &r.b[j],
+                                b_through_a: r.t[j],
+                                d: &r.d[j],
+                                cost: &r.m[j],
+                                hess: lq.hessian.at(s + j),
+                            };
+                            if let Err(e) = sweep_stage(&mut stage_work, models, sol_next, s + j) {
+                                sweep_error = Some(e.stage);
+                                break;
+                            }
+                        }
+                    }
+                    i -= 1;
+                    swept_ms += ms(started);
+                } else if let Some(t) = claim(
+                    i,
+                    if own > 0 { rolled_ms / own as f64 } else { 2.0 },
+                    if i < m {
+                        swept_ms / (m - i) as f64
+                    } else {
+                        1.0
+                    },
+                ) {
+                    // The forward sweep has passed every interval.
+                    if let Some(slice) = swept[t.index].get() {
+                        let r = run(t, *slice);
+                        let mut f = locked(&found);
+                        *f = merge(*f, r);
+                    }
+                    rolled_ms += ms(started);
+                    own += 1;
+                } else if left.load(Ordering::Acquire) == workers && rolled[i - 1].get().is_none() {
+                    // A thread stopped without handing its interval over: it panicked, and the
+                    // scope re-raises the panic.
+                    return;
+                } else {
+                    std::hint::spin_loop();
+                }
+            }
+            let k = prepare.unwrap_or_default() + 1;
+            **error = match (lin_error, sweep_error) {
+                (Some(e), _) => Some(e.into_solver_error(k)),
+                (None, Some(stage)) => Some(SolverError::NonFiniteCost {
+                    iteration: k,
+                    stage,
+                }),
+                (None, None) => None,
+            };
+            **ready = !stop && error.is_none();
         }),
     }
     let (blown, mut lambda_max) = found.into_inner().unwrap_or_else(|e| e.into_inner());
@@ -1193,15 +1452,31 @@ where
     let cost = match blown {
         Some(stage) => Err(stage),
         None => {
-            close_intervals(p, x_trial, d_trial, 0..m);
+            // A prepared next iteration has closed the intervals already.
+            match rolled.last().and_then(|r| r.get()).and_then(|r| r.end) {
+                Some(x_n) if preparing => x_trial[n] = x_n,
+                _ => close_intervals(p, x_trial, d_trial, 0..m),
+            }
             total_cost(cost, &x_trial[n], stage_cost)
         }
     };
+    if let (Some((_, _, ready, error)), true) = (next_lq, blown.is_some()) {
+        (*ready, *error) = (false, None);
+    }
     TrialOutcome {
         cost,
         lambda_max,
         terminal_slope,
     }
+}
+
+/// Gives a trial's interval task its signature, the lifetime of its slices one with that of what
+/// it hands over.
+fn interval_task<'r, const NX: usize, const NU: usize, F>(f: F) -> F
+where
+    F: Fn(TrialInterval<'r, NX, NU>, SweptInterval<'r, NX, NU>) -> (Option<usize>, f64),
+{
+    f
 }
 
 /// The first N entries of `v` cut at the starts of the shooting intervals of `p`, first interval
@@ -1248,6 +1523,15 @@ fn with_pool_awake<R: Send>(
     })
 }
 
+/// Counts one when dropped: how many threads have left a loop, also by a panic.
+struct Count<'a>(&'a std::sync::atomic::AtomicUsize);
+
+impl Drop for Count<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_add(1, std::sync::atomic::Ordering::Release);
+    }
+}
+
 /// Sets its flag when dropped: what ends the waiting of spinning threads, also when the thread
 /// they wait for panics (a scope waits for its tasks, which would otherwise spin forever).
 struct Release<'a>(&'a std::sync::atomic::AtomicBool);
@@ -1289,7 +1573,24 @@ where
     let k = st.iteration + 1;
     let mut times = PhaseTimes::default();
     let n = problem.stages;
+    // The previous trial may have built this iteration's cost models and sweep at this iterate.
+    let prepared = match &mut ws.next {
+        Some(p) => {
+            if let Some(e) = p.error.take() {
+                return Err(e);
+            }
+            let ready = std::mem::take(&mut p.ready);
+            if ready {
+                std::mem::swap(&mut ws.sol, &mut p.sol);
+                std::mem::swap(&mut ws.lq.stage, &mut p.stage);
+                std::mem::swap(&mut ws.lq.terminal, &mut p.terminal);
+            }
+            ready
+        }
+        None => false,
+    };
     match settings.overlap_backward {
+        _ if prepared => {}
         true => {
             let t = Instant::now();
             linearise_and_sweep(
@@ -1359,6 +1660,7 @@ where
             fused && first,
             first,
             auto_merit,
+            (fused && armijo.is_none()).then_some(k),
         );
         times.rollout_ms += ms(t);
         if first {
@@ -1457,6 +1759,7 @@ where
 /// sensitivities A_n, B_n (parallel over stages), then the Gauss-Newton cost models (parallel over
 /// stages; R_n must be positive definite) and the terminal model at x_N. Errors name `iteration` and
 /// the lowest offending stage. With `sensitivities_current`, A_n and B_n are `lq`'s, only checked.
+#[allow(clippy::too_many_arguments)]
 fn approximate<D, C, const NX: usize, const NU: usize>(
     pool: Option<&rayon::ThreadPool>,
     problem: &Problem<D, C, NX, NU>,
@@ -2332,10 +2635,20 @@ mod tests {
             let mut s = Solver::new(problem, settings).unwrap();
             let first = s.initialize(&guess).unwrap();
             let mut prints = vec![fingerprint(&first, &s)];
-            for _ in 0..6 {
+            for k in 1..=6 {
                 match s.iterate().unwrap() {
                     IterationOutcome::Continue(r) | IterationOutcome::Converged(r) => {
-                        prints.push(fingerprint(&r, &s))
+                        prints.push(fingerprint(&r, &s));
+                        // With full steps on two threads, each trial prepares the next
+                        // iteration, which then neither linearises nor sweeps.
+                        let prepared = offer
+                            && threads > 1
+                            && overlap
+                            && line_search == LineSearch::FullStep
+                            && k > 1;
+                        let t = r.times;
+                        let swept = t.overlapped_ms + t.quadratisation_ms + t.backward_ms;
+                        assert_eq!(swept == 0.0, prepared, "iteration {k}");
                     }
                     IterationOutcome::Stopped(st) => panic!("stopped: {st:?}"),
                 }
@@ -2361,6 +2674,75 @@ mod tests {
                     assert_eq!(all, 6 * 16, "{what}");
                 }
             }
+        }
+    }
+
+    /// The tracking cost with a non-finite model at `stage` from its second linearisation on.
+    struct LaterBad {
+        inner: QuadraticTrackingCost<2, 1>,
+        stage: usize,
+        calls: std::sync::atomic::AtomicUsize,
+    }
+
+    impl Cost<2, 1> for LaterBad {
+        fn stage(&self, n: usize, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> f64 {
+            self.inner.stage(n, x, u)
+        }
+        fn stage_quadratic(
+            &self,
+            n: usize,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            out: &mut StageQuadratic<2, 1>,
+            hess: Option<&mut StageHessian<2, 1>>,
+        ) {
+            self.inner.stage_quadratic(n, x, u, out, hess);
+            let order = std::sync::atomic::Ordering::Relaxed;
+            if n == self.stage && self.calls.fetch_add(1, order) > 0 {
+                out.q_x[0] = f64::NAN;
+            }
+        }
+        fn terminal(&self, x: &SVector<f64, 2>) -> f64 {
+            self.inner.terminal(x)
+        }
+        fn terminal_quadratic(&self, x: &SVector<f64, 2>, out: &mut TerminalQuadratic<2>) {
+            self.inner.terminal_quadratic(x, out)
+        }
+        fn constant_hessian(&self) -> bool {
+            self.inner.constant_hessian()
+        }
+    }
+
+    #[test]
+    fn an_error_found_preparing_the_next_iteration_is_that_iterations() {
+        let (p, guess) = swing_up(16, vec![], vec![]);
+        for stage in [3, 15] {
+            let run = |offer: bool| {
+                let problem = Problem {
+                    dynamics: Implicit::new(0.05, offer),
+                    cost: LaterBad {
+                        inner: p.cost.inner.clone(),
+                        stage,
+                        calls: 0.into(),
+                    },
+                    x0: p.x0,
+                    stages: p.stages,
+                };
+                let settings = Settings {
+                    line_search: LineSearch::FullStep,
+                    ..settings(2, true)
+                };
+                let mut s = Solver::new(problem, settings).unwrap();
+                s.initialize(&guess).unwrap();
+                assert!(matches!(s.iterate(), Ok(IterationOutcome::Continue(_))));
+                s.iterate().unwrap_err()
+            };
+            let expected = SolverError::NonFiniteCost {
+                iteration: 2,
+                stage,
+            };
+            assert_eq!(run(true), expected);
+            assert_eq!(run(false), expected);
         }
     }
 

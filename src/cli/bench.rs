@@ -12,7 +12,7 @@
 //!   stage, which keeps it up under all four and yields those sensitivities with the step (the
 //!   rollout does the linearisation's f_jac and elimination, the next iteration models the cost
 //!   alone). Each sample
-//!   re-initialises the solver from the guess and times the first iteration (median and 90th
+//!   re-initialises the solver from the guess and times the second iteration (median and 90th
 //!   percentile); `phases_ms` splits the median sample into the solver's phases;
 //! - `per_stage_us`: the cheapest mode's iteration time divided by N, for N from 100 to 10000
 //!   (linearity), with the workspace's memory per stage;
@@ -320,17 +320,26 @@ fn solver(
     Ok((Solver::new(p, settings)?, guess))
 }
 
-/// Re-initialises from the guess and times the first iteration.
-fn first_iteration(b: &mut Bench) -> Result<IterationRecord, Box<dyn std::error::Error>> {
+/// Re-initialises from the guess, takes one iteration and returns the record of the second: with
+/// full steps and the sensitivities from the steps each iteration also prepares the next one (the
+/// first after the guess's rollout builds its own LQ solution too), so the second is the steady
+/// state; the other modes do the same work in both.
+fn steady_iteration(b: &mut Bench) -> Result<IterationRecord, Box<dyn std::error::Error>> {
     let (solver, guess) = b;
     solver.initialize(guess)?;
-    match solver.iterate()? {
-        IterationOutcome::Continue(r) | IterationOutcome::Converged(r) => Ok(r),
-        IterationOutcome::Stopped(s) => Err(format!("the timed iteration stopped: {s:?}").into()),
+    let mut record = None;
+    for _ in 0..2 {
+        record = match solver.iterate()? {
+            IterationOutcome::Continue(r) | IterationOutcome::Converged(r) => Some(r),
+            IterationOutcome::Stopped(s) => {
+                return Err(format!("a timed iteration stopped: {s:?}").into())
+            }
+        };
     }
+    record.ok_or_else(|| "no iteration".into())
 }
 
-/// Records of the first iteration from the guess, `samples` times after one warm-up sample (caches,
+/// Records of the second iteration from the guess, `samples` times after one warm-up sample (caches,
 /// page faults of a fresh workspace, the pool's threads).
 fn iterations(
     stages: usize,
@@ -339,8 +348,8 @@ fn iterations(
     samples: usize,
 ) -> Result<Vec<IterationRecord>, Box<dyn std::error::Error>> {
     let mut b = solver(stages, mode, threads, true)?;
-    first_iteration(&mut b)?;
-    (0..samples).map(|_| first_iteration(&mut b)).collect()
+    steady_iteration(&mut b)?;
+    (0..samples).map(|_| steady_iteration(&mut b)).collect()
 }
 
 /// The median sample's phase split.
@@ -458,12 +467,12 @@ fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool
         .into()),
     };
     let mut b = solver(stages, mode, threads, overlap)?;
-    first_iteration(&mut b)?;
+    steady_iteration(&mut b)?;
     let start = Instant::now();
     let mut recs = Vec::new();
     // At least one sample, however short the duration.
     loop {
-        recs.push(first_iteration(&mut b)?);
+        recs.push(steady_iteration(&mut b)?);
         if start.elapsed().as_secs_f64() >= seconds {
             break;
         }
@@ -551,7 +560,7 @@ pub fn run(args: BenchArgs) -> CliResult {
     let mut two = solver(125, scaling, 2, false)?;
     let mut two_overlap = solver(125, scaling, 2, true)?;
     for b in [&mut one, &mut two, &mut two_overlap] {
-        first_iteration(b)?;
+        steady_iteration(b)?;
     }
     let (mut roll1, mut roll2, mut back) = (Vec::new(), Vec::new(), Vec::new());
     let (mut sequential_2t, mut overlapped_2t) = (Vec::new(), Vec::new());
@@ -562,21 +571,21 @@ pub fn run(args: BenchArgs) -> CliResult {
     const ROUND: usize = 5;
     for _ in 0..samples.div_ceil(ROUND - 1) {
         for i in 0..ROUND {
-            let r = first_iteration(&mut one)?;
+            let r = steady_iteration(&mut one)?;
             if i > 0 {
                 roll1.push(phase(&r));
                 back.push(r.times.backward_ms);
             }
         }
         for i in 0..ROUND {
-            let r = first_iteration(&mut two)?;
+            let r = steady_iteration(&mut two)?;
             if i > 0 {
                 roll2.push(phase(&r));
                 sequential_2t.push(r.time_ms);
             }
         }
         for i in 0..ROUND {
-            let r = first_iteration(&mut two_overlap)?;
+            let r = steady_iteration(&mut two_overlap)?;
             if i > 0 {
                 overlapped_2t.push(r.time_ms);
             }
@@ -639,9 +648,9 @@ pub fn run(args: BenchArgs) -> CliResult {
     let mut recs: Vec<Vec<IterationRecord>> = horizons.iter().map(|_| Vec::new()).collect();
     for _ in 0..ROUNDS {
         for ((&n, b), recs) in horizons.iter().zip(&mut solvers).zip(&mut recs) {
-            first_iteration(b)?;
+            steady_iteration(b)?;
             for _ in 0..reps(n).div_ceil(ROUNDS) {
-                recs.push(first_iteration(b)?);
+                recs.push(steady_iteration(b)?);
             }
         }
     }
@@ -655,7 +664,7 @@ pub fn run(args: BenchArgs) -> CliResult {
         // CPU time of the same iterations on one thread (no pool, so no idle spinning counted):
         // what the machine's load cannot stretch.
         let mut b = solver(n, scaling, 1, true)?;
-        first_iteration(&mut b)?;
+        steady_iteration(&mut b)?;
         let mut cpu = 0u64;
         let reps = reps(n);
         for _ in 0..reps {
