@@ -2540,6 +2540,8 @@ mod tests {
         inner: Integrated<Pendulum>,
         offer: bool,
         linearised: std::sync::atomic::AtomicUsize,
+        /// A stage whose step with sensitivities panics (usize::MAX: none).
+        panic_at: std::sync::atomic::AtomicUsize,
     }
 
     impl Implicit {
@@ -2554,6 +2556,7 @@ mod tests {
                 inner: Integrated::new(Pendulum, settings).unwrap(),
                 offer,
                 linearised: 0.into(),
+                panic_at: usize::MAX.into(),
             }
         }
 
@@ -2613,7 +2616,39 @@ mod tests {
             a: &mut SMatrix<f64, 2, 2>,
             b: &mut SMatrix<f64, 2, 1>,
         ) -> (SVector<f64, 2>, bool) {
+            let order = std::sync::atomic::Ordering::Relaxed;
+            assert_ne!(n, self.panic_at.load(order), "the test's panic");
             self.inner.step_factored(n, x, u, a, b)
+        }
+    }
+
+    #[test]
+    fn a_panic_in_a_rollout_that_prepares_the_next_iteration_reaches_the_caller() {
+        // In the first interval, which the sweeping thread reaches last, and in the last one,
+        // which it waits for first; in the iteration after a prepared one as well.
+        for (stage, iterations) in [(1, 1), (35, 1), (20, 2)] {
+            let (p, guess) = swing_up(37, vec![], vec![]);
+            let problem = Problem {
+                dynamics: Implicit::new(0.05, true),
+                cost: p.cost.inner.clone(),
+                x0: p.x0,
+                stages: p.stages,
+            };
+            let settings = Settings {
+                line_search: LineSearch::FullStep,
+                ..settings(2, true)
+            };
+            let mut s = Solver::new(problem, settings).unwrap();
+            s.initialize(&guess).unwrap();
+            for _ in 1..iterations {
+                s.iterate().unwrap();
+            }
+            s.problem
+                .dynamics
+                .panic_at
+                .store(stage, std::sync::atomic::Ordering::Relaxed);
+            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.iterate()));
+            assert!(caught.is_err(), "stage {stage}");
         }
     }
 
