@@ -2404,12 +2404,15 @@ mod tests {
         }
     }
 
-    /// A tracking cost whose Gauss-Newton model is NaN at the stages in `bad` (its values stay finite),
-    /// and which declares its constant Hessian only if `shared`.
+    /// A tracking cost whose Gauss-Newton model is NaN at the stages in `bad` (its values stay finite)
+    /// once `good` models of those stages have been taken, and which declares its constant Hessian
+    /// only if `shared`.
     struct BadModels {
         inner: QuadraticTrackingCost<2, 1>,
         bad: Vec<usize>,
         shared: bool,
+        good: usize,
+        taken: std::sync::atomic::AtomicUsize,
     }
 
     impl Cost<2, 1> for BadModels {
@@ -2425,7 +2428,8 @@ mod tests {
             hess: Option<&mut StageHessian<2, 1>>,
         ) {
             self.inner.stage_quadratic(n, x, u, out, hess);
-            if self.bad.contains(&n) {
+            let order = std::sync::atomic::Ordering::Relaxed;
+            if self.bad.contains(&n) && self.taken.fetch_add(1, order) >= self.good {
                 out.q_x[0] = f64::NAN;
             }
         }
@@ -2471,6 +2475,8 @@ mod tests {
                 inner: cost,
                 bad: bad_models,
                 shared: false,
+                good: 0,
+                taken: 0.into(),
             },
             x0: SVector::from([0.1, 0.0]),
             stages,
@@ -2712,42 +2718,6 @@ mod tests {
         }
     }
 
-    /// The tracking cost with a non-finite model at `stage` from its second linearisation on.
-    struct LaterBad {
-        inner: QuadraticTrackingCost<2, 1>,
-        stage: usize,
-        calls: std::sync::atomic::AtomicUsize,
-    }
-
-    impl Cost<2, 1> for LaterBad {
-        fn stage(&self, n: usize, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> f64 {
-            self.inner.stage(n, x, u)
-        }
-        fn stage_quadratic(
-            &self,
-            n: usize,
-            x: &SVector<f64, 2>,
-            u: &SVector<f64, 1>,
-            out: &mut StageQuadratic<2, 1>,
-            hess: Option<&mut StageHessian<2, 1>>,
-        ) {
-            self.inner.stage_quadratic(n, x, u, out, hess);
-            let order = std::sync::atomic::Ordering::Relaxed;
-            if n == self.stage && self.calls.fetch_add(1, order) > 0 {
-                out.q_x[0] = f64::NAN;
-            }
-        }
-        fn terminal(&self, x: &SVector<f64, 2>) -> f64 {
-            self.inner.terminal(x)
-        }
-        fn terminal_quadratic(&self, x: &SVector<f64, 2>, out: &mut TerminalQuadratic<2>) {
-            self.inner.terminal_quadratic(x, out)
-        }
-        fn constant_hessian(&self) -> bool {
-            self.inner.constant_hessian()
-        }
-    }
-
     #[test]
     fn an_error_found_preparing_the_next_iteration_is_that_iterations() {
         let (p, guess) = swing_up(16, vec![], vec![]);
@@ -2755,10 +2725,13 @@ mod tests {
             let run = |offer: bool| {
                 let problem = Problem {
                     dynamics: Implicit::new(0.05, offer),
-                    cost: LaterBad {
+                    // Bad from the second linearisation on: the one the first trial prepares.
+                    cost: BadModels {
                         inner: p.cost.inner.clone(),
-                        stage,
-                        calls: 0.into(),
+                        bad: vec![stage],
+                        shared: true,
+                        good: 1,
+                        taken: 0.into(),
                     },
                     x0: p.x0,
                     stages: p.stages,
