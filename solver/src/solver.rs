@@ -2649,13 +2649,21 @@ mod tests {
             for _ in 1..iterations {
                 s.iterate().unwrap();
             }
-            s.problem
-                .dynamics
-                .panic_at
-                .store(stage, std::sync::atomic::Ordering::Relaxed);
-            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.iterate()));
-            assert!(caught.is_err(), "stage {stage}");
+            assert!(
+                iterate_panics(&mut s, |d| &d.panic_at, stage),
+                "stage {stage}"
+            );
         }
+    }
+
+    /// Whether the next iteration panics with the stage that `at` names set to `stage`.
+    fn iterate_panics<D: DiscreteDynamics<2, 1>, C: Cost<2, 1>>(
+        s: &mut Solver<D, C, 2, 1>,
+        at: impl Fn(&D) -> &std::sync::atomic::AtomicUsize,
+        stage: usize,
+    ) -> bool {
+        at(&s.problem.dynamics).store(stage, std::sync::atomic::Ordering::Relaxed);
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.iterate())).is_err()
     }
 
     #[test]
@@ -2849,12 +2857,10 @@ mod tests {
             let (p, guess) = swing_up(37, vec![], vec![]);
             let mut s = Solver::new(p, settings(2, true)).unwrap();
             s.initialize(&guess).unwrap();
-            s.problem
-                .dynamics
-                .panic_at
-                .store(stage, std::sync::atomic::Ordering::Relaxed);
-            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.iterate()));
-            assert!(caught.is_err(), "stage {stage}");
+            assert!(
+                iterate_panics(&mut s, |d| &d.panic_at, stage),
+                "stage {stage}"
+            );
         }
     }
 
@@ -2866,10 +2872,10 @@ mod tests {
             let (p, guess) = swing_up(37, vec![], vec![]);
             let mut s = Solver::new(p, settings(2, true)).unwrap();
             s.initialize(&guess).unwrap();
-            let at = &s.problem.dynamics.panic_linearising;
-            at.store(stage, std::sync::atomic::Ordering::Relaxed);
-            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.iterate()));
-            assert!(caught.is_err(), "stage {stage}");
+            assert!(
+                iterate_panics(&mut s, |d| &d.panic_linearising, stage),
+                "stage {stage}"
+            );
         }
     }
 
