@@ -1257,6 +1257,8 @@ where
                     t.d[last].fill(0.0);
                 }
             }
+            // (Dynamics that yield sensitivities always have their slots.)
+            failed |= sens.is_none();
             let (a, b, tb): (&[_], &[_], &[_]) = match sens {
                 Some(k) if !failed => (k.a, k.b, k.t),
                 _ => (&[], &[], &[]),
