@@ -85,7 +85,7 @@ pub struct PaperArgs {
     /// Sensitivities of the discrete dynamics (default: fig4 exact, fig7 its own).
     #[arg(long, value_enum)]
     pub sensitivity: Option<SensitivityArg>,
-    /// fig7: the explicit scheme of the controller model's sub-steps (default: fig7 its own).
+    /// fig7: the scheme of the controller model's sub-steps (default: fig7 its own).
     #[arg(long, value_enum)]
     pub scheme: Option<SchemeArg>,
     /// fig4: the merit line search instead of full Gauss-Newton steps (the lifted methods stall with
