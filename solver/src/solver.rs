@@ -8,7 +8,10 @@
 //! d_n = F(x_n, u_n) - x_{n+1} are then non-zero only at the last stage of each interval but the last one.
 //! By default the first three phases run as one pipeline over blocks of stages from the end, the serial
 //! Riccati sweep of each block overlapping the linearisation of the blocks before it
-//! ([`Settings::overlap_backward`]).
+//! ([`Settings::overlap_backward`]). Dynamics whose steps yield the sensitivities (one linearly
+//! implicit Euler step per interval) leave only the cost models to linearise; with full steps on
+//! more than one thread the trial's rollouts then also build the next iteration's cost models and
+//! Riccati sweep, which chases them from the last interval.
 //!
 //! Determinism: parallel work only ever writes per-stage or per-interval slots; every reduction (cost, defect
 //! sum, merit, norms) is a sequential sum in stage order, so a solve is bit-for-bit identical for every
@@ -94,9 +97,10 @@ pub struct Settings {
     /// than one thread the Riccati sweep of each block runs while the other threads linearise the
     /// blocks before it (the sweep is serial, so otherwise they idle through it); on one thread each
     /// block is swept while its models are still in cache. With more than one thread the forward
-    /// sweep also overlaps the first trial's rollouts (`trial_step`). Same arithmetic, same
-    /// results; off, the phases run one after the other over the whole horizon and are timed
-    /// separately.
+    /// sweep also overlaps the first trial's rollouts (`trial_step`), and, with full steps,
+    /// dynamics whose steps yield the sensitivities and a constant cost Hessian, that trial also
+    /// prepares the next iteration (see `Prepared`). Same arithmetic, same results; off, the
+    /// phases run one after the other over the whole horizon and are timed separately.
     #[serde(default = "default_overlap")]
     pub overlap_backward: bool,
 }
@@ -207,7 +211,8 @@ pub struct PhaseTimes {
     /// ([`Settings::overlap_backward`] with more than one thread), whose time then includes it.
     pub forward_ms: f64,
     /// Nonlinear rollouts of the shooting intervals with their stage costs (all trials), part of
-    /// the line search.
+    /// the line search; when the trial prepares the next iteration, with that iteration's cost
+    /// models and Riccati sweep (whose own linearisation and sweep times are then zero).
     pub rollout_ms: f64,
     /// The whole globalisation: trial rollouts, cost and merit evaluation.
     pub line_search_ms: f64,
