@@ -44,8 +44,8 @@ pub enum Integrator {
 pub const DEFAULT_SPLIT: usize = 2000;
 
 /// States per call of an emitted model's `f_jac_block` in its `ContinuousModel::f_jac_block`: the
-/// solver hands over blocks of 4 stages (its linearisation pipeline's block). HyQ's f_jac took 4.5 us
-/// per state in blocks of 4 and 4.3 in blocks of 8, against 6.2 one by one.
+/// solver hands over blocks of 4 stages (its linearisation pipeline's block), the lanes of one
+/// call of the emitted lane instance.
 const F_JAC_BLOCK: usize = 4;
 
 /// Why generation failed.
@@ -457,7 +457,7 @@ impl<'a> Builder<'a> {
                 }
             }
         });
-        // Blocks of stages through the piece-major `f_jac_block` (the rest of a block one by one).
+        // Blocks of stages through the lanes of `f_jac_block` (the rest of a block one by one).
         let f_jac_block_fn = f_jac_stats.block.then(|| {
             let k = Literal::usize_unsuffixed(F_JAC_BLOCK);
             quote! {
@@ -529,6 +529,9 @@ impl<'a> Builder<'a> {
             || jac_stats.is_some_and(|s| s.trig_inputs > 0)
         {
             support.extend(emit::trig_support());
+        }
+        if f_jac_stats.block {
+            support.extend(emit::lanes_support());
         }
         let ty = format_ident!("{}Model", emit::camel(name));
         let scheme = match self.integrator {

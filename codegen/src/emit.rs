@@ -124,6 +124,7 @@ fn solve_items(
     graph: &Graph,
     layout: Layout,
     generic: bool,
+    lanes: bool,
 ) -> (TokenStream, usize) {
     let (nx, nu) = (layout.nx, layout.nu);
     let (n, row) = (plan.spec.n, plan.spec.row);
@@ -216,6 +217,49 @@ fn solve_items(
                 }
             });
         }
+        if generic && lanes {
+            let v = |i: usize| format_ident!("v{}", i);
+            let body = vector_solve_ops(n, &nonzero)
+                .into_iter()
+                .map(|op| match op {
+                    SolveOp::Update { i, k, p } => {
+                        let (vi, vk, p) = (v(i), v(k), lit(p));
+                        quote!(#vi = V::fma(V::neg(fac[#p]), #vk, #vi);)
+                    }
+                    SolveOp::Scale { i, d } => {
+                        let (vi, d) = (v(i), lit(d));
+                        quote!(#vi = V::mul(fac[#d], #vi);)
+                    }
+                });
+            let loads = (0..n).map(|i| {
+                let (vi, r) = (v(i), lit(row + i));
+                quote!(let mut #vi = c[#r];)
+            });
+            let stores = (0..n).map(|i| {
+                let (vi, r) = (v(i), lit(row + i));
+                quote!(c[#r] = #vi;)
+            });
+            let lanes = format_ident!("{}_solve_lanes", name);
+            let ldoc = format!(
+                " `{name}_solve_fma`'s operations, in its order, on one column of four states' \
+                 lanes at a time (the lane instance's solve)."
+            );
+            let fma = fma_attrs();
+            items.extend(quote! {
+                #[doc = #ldoc]
+                #fma
+                #[inline(never)]
+                fn #lanes(fac: &[V; #nfl], a: &mut [[V; #nxl]; #nxl], b: &mut [[V; #nxl]; #nul]) {
+                    const COLUMNS: [usize; #ncols] = [#(#cols),*];
+                    for &j in &COLUMNS {
+                        let c = if j < #nxl { &mut a[j] } else { &mut b[j - #nxl] };
+                        #(#loads)*
+                        #(#body)*
+                        #(#stores)*
+                    }
+                }
+            });
+        }
     }
     (items, per_column)
 }
@@ -227,6 +271,42 @@ enum Lanes {
     Sse2,
     /// Four columns per `__m256d`, fused.
     Avx2Fma,
+}
+
+/// One operation of a vectorised solve: v_i -= fac[p] v_k, or v_i *= fac[d].
+enum SolveOp {
+    Update { i: usize, k: usize, p: usize },
+    Scale { i: usize, d: usize },
+}
+
+/// The operations of one column's solve as the vector kernels run them (unknowns `0..n` of the
+/// deferred solve): the terms of each row ordered so that the unknown just computed comes last.
+fn vector_solve_ops(n: usize, nonzero: &dyn Fn(usize, usize) -> bool) -> Vec<SolveOp> {
+    let u_at = crate::DeferredSolve::u_index;
+    let mut ops = Vec::new();
+    for i in (0..n).rev() {
+        for k in ((i + 1)..n).rev().filter(|&k| nonzero(k, i)) {
+            ops.push(SolveOp::Update {
+                i,
+                k,
+                p: u_at(k, i),
+            });
+        }
+    }
+    ops.extend((0..n).map(|i| SolveOp::Scale {
+        i,
+        d: n * (n - 1) / 2 + i,
+    }));
+    for i in 0..n {
+        for j in (0..i).filter(|&j| nonzero(i, j)) {
+            ops.push(SolveOp::Update {
+                i,
+                k: j,
+                p: u_at(i, j),
+            });
+        }
+    }
+    ops
 }
 
 /// The body of a solve kernel on SIMD lanes, one column per lane: the columns go in groups of
@@ -262,8 +342,6 @@ fn lanes_kernel(
     });
     let v = |i: usize| format_ident!("v{}", i);
     let c = |l: usize| format_ident!("c{}", l);
-    let u_at = |i: usize, j: usize| lit(crate::DeferredSolve::u_index(i, j));
-    let diag = |i: usize| lit(n * (n - 1) / 2 + i);
     let (vty, splat, mul) = match kind {
         Lanes::Sse2 => (quote!(__m128d), quote!(_mm_set1_pd), quote!(_mm_mul_pd)),
         Lanes::Avx2Fma => (
@@ -294,23 +372,14 @@ fn lanes_kernel(
         };
         body.push(quote!(let mut #vi = #gather;));
     }
-    for i in (0..n).rev() {
-        for k in ((i + 1)..n).rev() {
-            if nonzero(k, i) {
-                body.push(update(&v(i), &v(k), u_at(k, i)));
+    for op in vector_solve_ops(n, nonzero) {
+        body.push(match op {
+            SolveOp::Update { i, k, p } => update(&v(i), &v(k), lit(p)),
+            SolveOp::Scale { i, d } => {
+                let (vi, d) = (v(i), lit(d));
+                quote!(#vi = #mul(#splat(fac[#d]), #vi);)
             }
-        }
-    }
-    for i in 0..n {
-        let (vi, d) = (v(i), diag(i));
-        body.push(quote!(#vi = #mul(#splat(fac[#d]), #vi);));
-    }
-    for i in 0..n {
-        for j in 0..i {
-            if nonzero(i, j) {
-                body.push(update(&v(i), &v(j), u_at(i, j)));
-            }
-        }
+        });
     }
     for i in 0..n {
         let (vi, ri) = (v(i), lit(row + i));
@@ -601,6 +670,15 @@ pub(crate) fn trig_support() -> TokenStream {
     )
 }
 
+/// The file-level import of the lane type of [`function`]s' lane instances; emit once per file when
+/// any function has [`FunctionStats::block`].
+pub(crate) fn lanes_support() -> TokenStream {
+    quote! {
+        #[cfg(target_arch = "x86_64")]
+        use ::gnms_solver::kernels::lanes::F64x4 as V;
+    }
+}
+
 /// File-level imports of the helpers that [`function`]s with multiply-adds call (they live in
 /// `gnms_solver::kernels`, which generated code depends on anyway); emit once per file when any
 /// function has [`FunctionStats::fused`] > 0.
@@ -629,9 +707,11 @@ pub(crate) fn fma_support() -> TokenStream {
 /// them).
 ///
 /// With `block`, a split function with multiply-adds also gets `name_block::<K>`: the same outputs at
-/// K inputs, each piece run for all K before the next, so that a piece's code (tens of kB of
-/// straight-line instructions) is fetched once per K inputs instead of once per input: HyQ's f_jac
-/// took 4.5 instead of 6.2 us per state in blocks of 4 (bit for bit the same results).
+/// K inputs, bit for bit. With FMA it runs each four inputs through `name_lanes`, a lane instance
+/// whose every value is a [`gnms_solver::kernels::lanes::F64x4`] of four inputs' values (the same
+/// statements on AVX registers, pieces and solve kernel alike), and the rest one by one. HyQ's
+/// f_jac: 6.4-7.1 us one by one, 4.8-4.9 us per state when each piece ran for four inputs before
+/// the next (the block's former body, which fetched the code once per four), 3.0-3.3 us in lanes.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn function(
     name: &str,
@@ -765,8 +845,12 @@ pub(crate) fn function(
         let nfl = Literal::usize_unsuffixed(factor_len);
         entry_stmts.push(quote!(let mut fac = [0.0f64; #nfl];));
     }
-    // The block entry's per-input statements: the entry's, without the factor's declaration.
-    let block_prologue_from = entry_stmts.len();
+    // The lane entry's: its outputs start as zeros (locals), so it needs no zero-fill.
+    let mut lane_entry = Vec::new();
+    if solve.is_some() {
+        let nfl = Literal::usize_unsuffixed(factor_len);
+        lane_entry.push(quote!(let mut fac = [V::ZERO; #nfl];));
+    }
     // Zero-fill each block with a constant zero output first, then write the remaining entries.
     for &blk in blocks.iter().filter(|b| **b != Block::Factor) {
         let has_zero = graph
@@ -796,7 +880,9 @@ pub(crate) fn function(
         slot: &slot,
         split,
         layout,
+        lanes: false,
     };
+    let lane_ctx = Ctx { lanes: true, ..ctx };
     for (k, o) in graph.outputs().iter().enumerate() {
         let (lv, blk) = &targets[k];
         match *o {
@@ -804,12 +890,15 @@ pub(crate) fn function(
             Operand::Const(c) => {
                 let v = float_arg(c);
                 entry_stmts.push(quote!(#lv = #v;));
+                lane_entry.push(quote!(#lv = V::splat(#v);));
                 entry_uses.out[block_slot(*blk)] = true;
             }
             Operand::Node(id) if !nodes[id as usize].is_op() => {
                 let mut u = Uses::default();
                 let v = ctx.operand(id as usize, usize::MAX, false, &mut u);
                 entry_stmts.push(quote!(#lv = #v;));
+                let v = lane_ctx.operand(id as usize, usize::MAX, false, &mut u);
+                lane_entry.push(quote!(#lv = #v;));
                 entry_uses.merge(u);
                 entry_uses.out[block_slot(*blk)] = true;
             }
@@ -820,6 +909,7 @@ pub(crate) fn function(
     // The pieces.
     let mut piece_stmts: Vec<Vec<TokenStream>> = vec![Vec::new(); pieces];
     let mut piece_uses = vec![Uses::default(); pieces];
+    let mut lane_stmts: Vec<Vec<TokenStream>> = vec![Vec::new(); pieces];
     for (i, n) in nodes.iter().enumerate() {
         if !emitted(i) {
             continue;
@@ -827,79 +917,21 @@ pub(crate) fn function(
         let c = piece_of(i);
         let here = if single { usize::MAX } else { c };
         let uses = &mut piece_uses[c];
-        let is_const = |a: u32| matches!(nodes[a as usize], Node::Const(_));
-        let mut arg = |a: u32, neg: bool| ctx.operand(a as usize, here, neg, uses);
-        let expr = match (forms[i], *n) {
-            (
-                Form::MulAdd {
-                    a,
-                    b,
-                    c,
-                    neg_ab,
-                    neg_c,
-                },
-                _,
-            ) => {
-                // A subtracted product negates a constant factor if it has one (exact either way).
-                let neg_b = neg_ab && !is_const(a) && is_const(b);
-                // A function argument needs no parentheses around a negative literal (rustc warns).
-                let mut marg = |a: u32, neg: bool| match nodes[a as usize] {
-                    Node::Const(bits) => {
-                        let c = f64::from_bits(bits);
-                        float_arg(if neg { -c } else { c })
-                    }
-                    _ => arg(a, neg),
-                };
-                let (a, b, c) = (marg(a, neg_ab && !neg_b), marg(b, neg_b), marg(c, neg_c));
-                quote!(madd::<FMA>(#a, #b, #c))
-            }
-            (
-                Form::Bin {
-                    op,
-                    a,
-                    b,
-                    neg_a,
-                    neg_b,
-                },
-                _,
-            ) => binary(op, arg(a, neg_a), arg(b, neg_b)),
-            (Form::Node, Node::Unary(op, _)) if trig_of[i] != usize::MAX => {
-                let k = Literal::usize_unsuffixed(trig_of[i]);
-                if op == Unary::Sin {
-                    uses.sin = true;
-                    quote!(sin[#k])
-                } else {
-                    uses.cos = true;
-                    quote!(cos[#k])
-                }
-            }
-            (Form::Node, Node::Unary(Unary::Neg, a)) => {
-                let a = arg(a, false);
-                quote!(-#a)
-            }
-            (Form::Node, Node::Unary(op, a)) => {
-                let a = arg(a, false);
-                let m = format_ident!("{}", op.method().unwrap_or("neg"));
-                quote!(#a.#m())
-            }
-            (Form::Node, Node::Binary(op, a, b)) => binary(op, arg(a, false), arg(b, false)),
-            (Form::Node, Node::Powi(a, e)) => {
-                let a = arg(a, false);
-                let e = Literal::i32_unsuffixed(e);
-                quote!(#a.powi(#e))
-            }
-            (Form::Node, Node::Powf(a, e)) => {
-                let a = arg(a, false);
-                let e = float(f64::from_bits(e));
-                quote!(#a.powf(#e))
-            }
-            (Form::Node, Node::Log(a, base)) => {
-                let a = arg(a, false);
-                let base = float(f64::from_bits(base));
-                quote!(#a.log(#base))
-            }
-            (Form::Node, Node::Input(_) | Node::Const(_)) => continue,
+        let Some(expr) = statement_expr(&ctx, forms[i], n, trig_of[i], here, uses) else {
+            continue;
         };
+        let lane_expr = block
+            .then(|| {
+                statement_expr(
+                    &lane_ctx,
+                    forms[i],
+                    n,
+                    trig_of[i],
+                    here,
+                    &mut Uses::default(),
+                )
+            })
+            .flatten();
         let v = format_ident!("v{}", ord[i]);
         let stmts = &mut piece_stmts[c];
         stmts.push(quote!(let #v = #expr;));
@@ -912,6 +944,18 @@ pub(crate) fn function(
             let (lv, blk) = &targets[k];
             stmts.push(quote!(#lv = #v;));
             uses.out[block_slot(*blk)] = true;
+        }
+        if let Some(e) = lane_expr {
+            let ls = &mut lane_stmts[c];
+            ls.push(quote!(let #v = #e;));
+            if slot[i] != usize::MAX {
+                let s = Literal::usize_unsuffixed(slot[i]);
+                ls.push(quote!(w[#s] = #v;));
+            }
+            for &k in &outputs_of[i] {
+                let lv = &targets[k].0;
+                ls.push(quote!(#lv = #v;));
+            }
         }
     }
 
@@ -935,8 +979,7 @@ pub(crate) fn function(
     // Entry bodies: the portable one and, for generic code, the FMA one (they differ in the pieces
     // they call).
     let mut entry_plain = entry_stmts.clone();
-    let mut block_prologue = entry_stmts[block_prologue_from..].to_vec();
-    let mut block_body = Vec::new();
+    let mut lane_calls = Vec::new();
     let mut entry_fma = entry_stmts;
     let trig_len = Literal::usize_unsuffixed(trig_inputs.len());
     if !trig_inputs.is_empty() {
@@ -966,13 +1009,6 @@ pub(crate) fn function(
         };
         entry_plain.insert(0, call(plain_flag));
         entry_fma.insert(0, call(quote!(true)));
-        block_prologue.insert(
-            0,
-            quote! {
-                let angles = [#(#args),*];
-                (sins[k], coss[k]) = sin_cos::<true, #trig_len>(&angles);
-            },
-        );
     }
     if single {
         all.merge(piece_uses[0]);
@@ -989,50 +1025,40 @@ pub(crate) fn function(
             let pname = format_ident!("{}_part_{}", name, c);
             let mut params = Vec::new();
             let mut args = Vec::new();
-            let mut block_args = Vec::new();
             let mut pass = Vec::new();
-            // Parameter, argument in the entry, argument for input k in the block entry.
-            let mut param = |p: TokenStream, a: TokenStream, ba: TokenStream, n: &str| {
+            // Parameter and argument in the entry (the lane entry's too).
+            let mut param = |p: TokenStream, a: TokenStream, n: &str| {
                 params.push(p);
                 args.push(a);
-                block_args.push(ba);
                 pass.push(format_ident!("{}", n));
             };
             if uses.x {
-                param(quote!(x: &[f64; #nxl]), quote!(x), quote!(xs[k]), "x");
+                param(quote!(x: &[f64; #nxl]), quote!(x), "x");
             }
             if uses.u {
-                param(quote!(u: &[f64; #nul]), quote!(u), quote!(us[k]), "u");
+                param(quote!(u: &[f64; #nul]), quote!(u), "u");
             }
             if uses.sin {
-                let ty = quote!(sin: &[f64; #trig_len]);
-                param(ty, quote!(&sin), quote!(&sins[k]), "sin");
+                param(quote!(sin: &[f64; #trig_len]), quote!(&sin), "sin");
             }
             if uses.cos {
-                let ty = quote!(cos: &[f64; #trig_len]);
-                param(ty, quote!(&cos), quote!(&coss[k]), "cos");
+                param(quote!(cos: &[f64; #trig_len]), quote!(&cos), "cos");
             }
             if uses.w_write {
-                param(
-                    quote!(w: &mut [f64; #nwl]),
-                    quote!(&mut w),
-                    quote!(&mut ws[k]),
-                    "w",
-                );
+                param(quote!(w: &mut [f64; #nwl]), quote!(&mut w), "w");
             } else if uses.w_read {
-                param(quote!(w: &[f64; #nwl]), quote!(&w), quote!(&ws[k]), "w");
+                param(quote!(w: &[f64; #nwl]), quote!(&w), "w");
             }
             for &blk in blocks {
                 if uses.out[block_slot(blk)] {
                     let p = blk.param();
                     let ty = out_ty(blk);
-                    let (a, ba) = if blk == Block::Factor {
-                        (quote!(&mut #p), quote!(&mut facs[k]))
+                    let a = if blk == Block::Factor {
+                        quote!(&mut #p)
                     } else {
-                        let all = block_param(blk);
-                        (quote!(#p), quote!(&mut *#all[k]))
+                        quote!(#p)
                     };
-                    param(quote!(#p: &mut #ty), a, ba, &p.to_string());
+                    param(quote!(#p: &mut #ty), a, &p.to_string());
                 }
             }
             let piece_doc = format!(" Piece {c} of `{name}` (statements in trace order).");
@@ -1066,11 +1092,21 @@ pub(crate) fn function(
                 });
                 entry_plain.push(quote!(#pp(#(#args),*);));
                 entry_fma.push(quote!(#pf(#(#args),*);));
-                block_body.push(quote! {
-                    for k in 0..K {
-                        #pf(#(#block_args),*);
-                    }
-                });
+                if block {
+                    let pl = format_ident!("{}_lanes", pname);
+                    let lparams = params.iter().map(|p| to_lanes(p.clone()));
+                    let lstmts = &lane_stmts[c];
+                    items.push(quote! {
+                        #fma
+                        #[inline(never)]
+                        #lints
+                        #args_lint
+                        fn #pl(#(#lparams),*) {
+                            #(#lstmts)*
+                        }
+                    });
+                    lane_calls.push(quote!(#pl(#(#args),*);));
+                }
             } else {
                 items.push(quote! {
                     #[doc = #piece_doc]
@@ -1087,7 +1123,7 @@ pub(crate) fn function(
     }
     let mut solve_statements = 0;
     if let Some(plan) = solve.filter(|p| !p.columns.is_empty()) {
-        let (kernel, per_column) = solve_items(name, plan, graph, layout, generic);
+        let (kernel, per_column) = solve_items(name, plan, graph, layout, generic, block);
         items.push(kernel);
         solve_statements = per_column;
         let plain = format_ident!("{}_solve_plain", name);
@@ -1101,11 +1137,8 @@ pub(crate) fn function(
         if generic {
             let vector = format_ident!("{}_solve_fma", name);
             entry_fma.push(quote!(#vector(&fac, a, b);));
-            block_body.push(quote! {
-                for k in 0..K {
-                    #vector(&facs[k], &mut *a_s[k], &mut *b_s[k]);
-                }
-            });
+            let lanes = format_ident!("{}_solve_lanes", name);
+            lane_calls.push(quote!(#lanes(&fac, a, b);));
         }
     }
     let x_param = if all.x {
@@ -1195,67 +1228,109 @@ pub(crate) fn function(
     items.insert(0, entries);
     if block {
         let block_name = format_ident!("{}_block", name);
-        let block_fma = format_ident!("{}_block_fma", name);
         let mut bparams = vec![quote!(xs: [&[f64; #nxl]; K]), quote!(us: [&[f64; #nul]; K])];
-        let mut bpass = vec![format_ident!("xs"), format_ident!("us")];
-        let mut plain_args = vec![quote!(xs[k]), quote!(us[k])];
-        let mut bind = Vec::new();
+        let mut outs = Vec::new();
+        let mut one_args = vec![quote!(xs[k]), quote!(us[k])];
+        for &blk in blocks.iter().filter(|b| **b != Block::Factor) {
+            let (all, ty) = (block_param(blk), out_ty(blk));
+            bparams.push(quote!(mut #all: [&mut #ty; K]));
+            outs.push(all.clone());
+            one_args.push(quote!(&mut *#all[k]));
+        }
+        let block_doc = format!(
+            " `{name}` at K inputs (input k's outputs in the k-th references): with FMA, each four \
+             in the lanes of `{name}_lanes`, the rest one by one. Bit for bit `{name}` at each input."
+        );
+        let lanes_name = format_ident!("{}_lanes", name);
+        let (mut lparams, mut bind_lanes, mut scatters) = (Vec::new(), Vec::new(), Vec::new());
         for &blk in blocks.iter().filter(|b| **b != Block::Factor) {
             let (p, all, ty) = (blk.param(), block_param(blk), out_ty(blk));
-            bparams.push(quote!(#all: [&mut #ty; K]));
-            bpass.push(all.clone());
-            plain_args.push(quote!(&mut *#all[k]));
-            bind.push(quote!(let #p = &mut *#all[k];));
+            let local = format_ident!("lanes_{}", p);
+            let lty = to_lanes(ty.clone());
+            let zero = match blk {
+                Block::F => quote!([V::ZERO; #nxl]),
+                Block::A => quote!([[V::ZERO; #nxl]; #nxl]),
+                _ => quote!([[V::ZERO; #nxl]; #nul]),
+            };
+            lparams.push(quote!(#all: &mut [&mut #ty; K]));
+            bind_lanes.push(quote!(let mut #local: #lty = #zero; let #p = &mut #local;));
+            let (src, dst) = if blk == Block::F {
+                (quote!(&#p[..]), quote!(|o| &mut o[..]))
+            } else {
+                (quote!(#p.as_flattened()), quote!(|o| o.as_flattened_mut()))
+            };
+            scatters.push(quote! {
+                ::gnms_solver::kernels::lanes::scatter(#src, #all[k0..k0 + 4].iter_mut().map(#dst));
+            });
         }
-        let mut locals = Vec::new();
+        let mut lane_locals = Vec::new();
         if !trig_inputs.is_empty() {
-            locals.push(quote! {
-                let mut sins = [[0.0f64; #trig_len]; K];
-                let mut coss = [[0.0f64; #trig_len]; K];
+            let args: Vec<TokenStream> = trig_inputs
+                .iter()
+                .map(|&k| ctx.input(k as usize, &mut Uses::default()))
+                .collect();
+            let n = trig_inputs.len();
+            let (nl, n4) = (
+                Literal::usize_unsuffixed(n),
+                Literal::usize_unsuffixed(4 * n),
+            );
+            lane_locals.push(quote! {
+                let angles = [#(#args),*];
+                let flat: [f64; #n4] = ::core::array::from_fn(|t| angles[t / 4].0[t % 4]);
+                let (s, c) = sin_cos::<true, #n4>(&flat);
+                let sin: [V; #nl] = ::core::array::from_fn(|k| V(::core::array::from_fn(|l| s[4 * k + l])));
+                let cos: [V; #nl] = ::core::array::from_fn(|k| V(::core::array::from_fn(|l| c[4 * k + l])));
             });
         }
         if n_slots > 0 {
-            locals.push(quote!(let mut ws = [[0.0f64; #nwl]; K];));
+            lane_locals.push(quote!(let mut w = [V::ZERO; #nwl];));
         }
-        if solve.is_some() {
-            locals.push(quote!(let mut facs = [[0.0f64; #nfl]; K];));
-            bind.push(quote!(let fac = &mut facs[k];));
-        }
-        let block_doc = format!(
-            " `{name}` at K inputs (input k's outputs in the k-th references): every piece runs for \
-             all K before the next, so that its code is fetched once per block. Bit for bit `{name}` \
-             at each input."
+        let lanes_doc = format!(
+            " `{name}` at inputs k0..k0 + 4 of a block in the four lanes of each value (one input \
+             per lane), then each lane's outputs stored to its input's: bit for bit `{name}` at each \
+             input, in about two thirds of the time of the four one after the other. Safety: only \
+             for a CPU with AVX2 and FMA (`fma_available()`); k0 + 4 <= K."
         );
-        let block_fma_doc = format!(
-            " `{name}_block` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA \
-             (`fma_available()`)."
-        );
+        items.push(quote! {
+            #[doc = #lanes_doc]
+            #fma
+            #lints
+            #[allow(unused_variables)]
+            fn #lanes_name<const K: usize>(
+                xs: &[&[f64; #nxl]; K],
+                us: &[&[f64; #nul]; K],
+                #(#lparams,)*
+                k0: usize,
+            ) {
+                let x: &[V; #nxl] = &::core::array::from_fn(|i| V(::core::array::from_fn(|l| xs[k0 + l][i])));
+                let u: &[V; #nul] = &::core::array::from_fn(|i| V(::core::array::from_fn(|l| us[k0 + l][i])));
+                #(#bind_lanes)*
+                #(#lane_locals)*
+                #(#lane_entry)*
+                #(#lane_calls)*
+                #(#scatters)*
+            }
+        });
         items.push(quote! {
             #[doc = #block_doc]
             pub fn #block_name<const K: usize>(#(#bparams),*) {
                 #[cfg(target_arch = "x86_64")]
                 if fma_available() {
-                    // SAFETY: `fma_available` confirmed that this CPU has every feature the FMA
-                    // instance is compiled with.
-                    unsafe { #block_fma(#(#bpass),*) };
+                    let lanes = K / 4 * 4;
+                    for k0 in (0..lanes).step_by(4) {
+                        // SAFETY: `fma_available` confirmed that this CPU has every feature the
+                        // lane and FMA instances are compiled with; k0 + 4 <= K.
+                        unsafe { #lanes_name(&xs, &us, #(&mut #outs,)* k0) };
+                    }
+                    for k in lanes..K {
+                        // SAFETY: as above.
+                        unsafe { #fma_name(#(#one_args),*) };
+                    }
                     return;
                 }
                 for k in 0..K {
-                    #plain_name(#(#plain_args),*);
+                    #plain_name(#(#one_args),*);
                 }
-            }
-            #[doc = #block_fma_doc]
-            #fma
-            #lints
-            #[allow(unused_variables)]
-            fn #block_fma<const K: usize>(#(#bparams),*) {
-                #(#locals)*
-                for k in 0..K {
-                    let (x, u) = (xs[k], us[k]);
-                    #(#bind)*
-                    #(#block_prologue)*
-                }
-                #(#block_body)*
             }
         });
     }
@@ -1274,8 +1349,148 @@ pub(crate) fn function(
     )
 }
 
+/// The right-hand side of node `n`'s statement (of form `form`) in piece `here`, for the scalar
+/// or, with `ctx.lanes`, the lane instance; `None` for inputs and constants, which get none.
+#[allow(clippy::too_many_arguments)]
+fn statement_expr(
+    ctx: &Ctx<'_>,
+    form: Form,
+    n: &Node,
+    trig: usize,
+    here: usize,
+    uses: &mut Uses,
+) -> Option<TokenStream> {
+    let nodes = ctx.nodes;
+    let is_const = |a: u32| matches!(nodes[a as usize], Node::Const(_));
+    let mut arg = |a: u32, neg: bool| ctx.operand(a as usize, here, neg, uses);
+    let expr = match (form, *n) {
+        (
+            Form::MulAdd {
+                a,
+                b,
+                c,
+                neg_ab,
+                neg_c,
+            },
+            _,
+        ) => {
+            // A subtracted product negates a constant factor if it has one (exact either way).
+            let neg_b = neg_ab && !is_const(a) && is_const(b);
+            // A function argument needs no parentheses around a negative literal (rustc warns).
+            let mut marg = |a: u32, neg: bool| match nodes[a as usize] {
+                Node::Const(bits) => {
+                    let c = f64::from_bits(bits);
+                    let c = float_arg(if neg { -c } else { c });
+                    if ctx.lanes {
+                        quote!(V::splat(#c))
+                    } else {
+                        c
+                    }
+                }
+                _ => arg(a, neg),
+            };
+            let (a, b, c) = (marg(a, neg_ab && !neg_b), marg(b, neg_b), marg(c, neg_c));
+            if ctx.lanes {
+                quote!(V::fma(#a, #b, #c))
+            } else {
+                quote!(madd::<FMA>(#a, #b, #c))
+            }
+        }
+        (
+            Form::Bin {
+                op,
+                a,
+                b,
+                neg_a,
+                neg_b,
+            },
+            _,
+        ) => binary(op, arg(a, neg_a), arg(b, neg_b), ctx.lanes),
+        (Form::Node, Node::Unary(op, _)) if trig != usize::MAX => {
+            let k = Literal::usize_unsuffixed(trig);
+            if op == Unary::Sin {
+                uses.sin = true;
+                quote!(sin[#k])
+            } else {
+                uses.cos = true;
+                quote!(cos[#k])
+            }
+        }
+        (Form::Node, Node::Unary(Unary::Neg, a)) => arg(a, true),
+        (Form::Node, Node::Unary(op, a)) => {
+            let a = arg(a, false);
+            let m = format_ident!("{}", op.method().unwrap_or("neg"));
+            if ctx.lanes {
+                match op {
+                    Unary::Sqrt | Unary::Recip => quote!(V::#m(#a)),
+                    _ => quote!(V::map(#a, f64::#m)),
+                }
+            } else {
+                quote!(#a.#m())
+            }
+        }
+        (Form::Node, Node::Binary(op, a, b)) => binary(op, arg(a, false), arg(b, false), ctx.lanes),
+        (Form::Node, Node::Powi(a, e)) => {
+            let a = arg(a, false);
+            let e = Literal::i32_unsuffixed(e);
+            if ctx.lanes {
+                quote!(V::map(#a, |v| v.powi(#e)))
+            } else {
+                quote!(#a.powi(#e))
+            }
+        }
+        (Form::Node, Node::Powf(a, e)) => {
+            let a = arg(a, false);
+            let e = float(f64::from_bits(e));
+            if ctx.lanes {
+                quote!(V::map(#a, |v| v.powf(#e)))
+            } else {
+                quote!(#a.powf(#e))
+            }
+        }
+        (Form::Node, Node::Log(a, base)) => {
+            let a = arg(a, false);
+            let base = float(f64::from_bits(base));
+            if ctx.lanes {
+                quote!(V::map(#a, |v| v.log(#base)))
+            } else {
+                quote!(#a.log(#base))
+            }
+        }
+        (Form::Node, Node::Input(_) | Node::Const(_)) => return None,
+    };
+    Some(expr)
+}
+
+/// `ts` with every `f64` type replaced by the lane type `V`: a scalar piece's parameters as its
+/// lane instance takes them.
+fn to_lanes(ts: TokenStream) -> TokenStream {
+    use proc_macro2::{Group, TokenTree};
+    ts.into_iter()
+        .map(|t| match t {
+            TokenTree::Ident(i) if i == "f64" => TokenTree::Ident(Ident::new("V", i.span())),
+            TokenTree::Group(g) => {
+                let mut n = Group::new(g.delimiter(), to_lanes(g.stream()));
+                n.set_span(g.span());
+                TokenTree::Group(n)
+            }
+            t => t,
+        })
+        .collect()
+}
+
 /// `a op b` as an expression.
-fn binary(op: Binary, a: TokenStream, b: TokenStream) -> TokenStream {
+fn binary(op: Binary, a: TokenStream, b: TokenStream, lanes: bool) -> TokenStream {
+    if lanes {
+        return match op {
+            Binary::Add => quote!(V::add(#a, #b)),
+            Binary::Sub => quote!(V::sub(#a, #b)),
+            Binary::Mul => quote!(V::mul(#a, #b)),
+            Binary::Div => quote!(V::div(#a, #b)),
+            Binary::Rem => quote!(V::zip(#a, #b, |p, q| p % q)),
+            Binary::Atan2 => quote!(V::zip(#a, #b, f64::atan2)),
+        };
+    }
     match op {
         Binary::Add => quote!(#a + #b),
         Binary::Sub => quote!(#a - #b),
@@ -1293,6 +1508,8 @@ struct Ctx<'g> {
     slot: &'g [usize],
     split: usize,
     layout: Layout,
+    /// Reading for the lane instance: constants are splat into all four lanes.
+    lanes: bool,
 }
 
 impl Ctx<'_> {
@@ -1316,7 +1533,13 @@ impl Ctx<'_> {
             Node::Input(i) => self.input(i as usize, uses),
             Node::Const(bits) => {
                 let c = f64::from_bits(bits);
-                return float(if neg { -c } else { c });
+                let c = if neg { -c } else { c };
+                return if self.lanes {
+                    let c = float_arg(c);
+                    quote!(V::splat(#c))
+                } else {
+                    float(c)
+                };
             }
             _ => {
                 if here == usize::MAX || self.ord[id] / self.split == here {
@@ -1329,10 +1552,10 @@ impl Ctx<'_> {
                 }
             }
         };
-        if neg {
-            quote!(-#e)
-        } else {
-            e
+        match (neg, self.lanes) {
+            (false, _) => e,
+            (true, false) => quote!(-#e),
+            (true, true) => quote!(V::neg(#e)),
         }
     }
 }

@@ -18,6 +18,8 @@ use ::gnms_solver::kernels::madd;
 #[cfg(target_arch = "x86_64")]
 use ::gnms_solver::kernels::fma_available;
 use ::gnms_solver::kernels::sin_cos;
+#[cfg(target_arch = "x86_64")]
+use ::gnms_solver::kernels::lanes::F64x4 as V;
 /// x' = f(x, u).
 pub fn f(x: &[f64; 4], u: &[f64; 1], xdot: &mut [f64; 4]) {
     #[cfg(target_arch = "x86_64")]
@@ -247,6 +249,40 @@ fn f_jac_part_0_plain(x: &[f64; 4], sin: &[f64; 1], cos: &[f64; 1], w: &mut [f64
 fn f_jac_part_0_fma(x: &[f64; 4], sin: &[f64; 1], cos: &[f64; 1], w: &mut [f64; 15]) {
     f_jac_part_0::<true>(x, sin, cos, w)
 }
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
+fn f_jac_part_0_lanes(x: &[V; 4], sin: &[V; 1], cos: &[V; 1], w: &mut [V; 15]) {
+    let v0 = sin[0];
+    w[0] = v0;
+    let v1 = cos[0];
+    w[1] = v1;
+    let v2 = V::neg(v0);
+    w[2] = v2;
+    let v3 = V::mul(x[3], x[3]);
+    w[3] = v3;
+    let v4 = V::add(x[3], x[3]);
+    w[4] = v4;
+    let v5 = V::mul(v0, v0);
+    let v6 = V::mul(v0, v1);
+    let v7 = V::fma(v0, v1, v6);
+    let v8 = V::mul(v7, V::splat(0.5f64));
+    w[5] = v8;
+    let v9 = V::fma(v5, V::splat(0.5f64), V::splat(1.0f64));
+    w[6] = v9;
+    let v10 = V::mul(v3, V::splat(0.5f64));
+    let v11 = V::mul(v4, V::splat(0.5f64));
+    w[7] = v11;
+    let v12 = V::mul(v0, V::splat(-9.81f64));
+    let v13 = V::fma(v1, V::splat(9.81f64), v10);
+    w[8] = v13;
+    let v14 = V::mul(v0, v13);
+    w[9] = v14;
+    let v15 = V::mul(v0, v12);
+    w[10] = v15;
+}
 /// Piece 1 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
@@ -302,6 +338,40 @@ fn f_jac_part_1_fma(
 ) {
     f_jac_part_1::<true>(u, w, a, b)
 }
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
+fn f_jac_part_1_lanes(
+    u: &[V; 1],
+    w: &mut [V; 15],
+    a: &mut [[V; 4]; 4],
+    b: &mut [[V; 4]; 1],
+) {
+    let v16 = V::mul(w[0], w[7]);
+    let v17 = V::fma(w[1], w[8], w[10]);
+    let v18 = V::mul(V::splat(0.5f64), v17);
+    let v19 = V::mul(V::splat(0.5f64), v16);
+    let v20 = V::fma(V::splat(0.5f64), w[9], u[0]);
+    w[11] = v20;
+    let v21 = V::recip(w[6]);
+    w[12] = v21;
+    let v22 = V::mul(w[6], v19);
+    let v23 = V::mul(w[5], v20);
+    let v24 = V::fma(w[6], v18, V::neg(v23));
+    let v25 = V::mul(v21, v24);
+    let v26 = V::mul(v21, v22);
+    let v27 = V::mul(w[6], v21);
+    let v28 = V::mul(v21, v25);
+    a[1][2] = v28;
+    let v29 = V::mul(v21, v26);
+    a[3][2] = v29;
+    let v30 = V::mul(v21, v27);
+    b[0][2] = v30;
+    let v31 = V::mul(u[0], w[1]);
+    w[13] = v31;
+}
 /// Piece 2 of `f_jac` (statements in trace order).
 #[inline(always)]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
@@ -340,6 +410,34 @@ fn f_jac_part_2_plain(u: &[f64; 1], w: &mut [f64; 15]) {
 #[allow(clippy::too_many_arguments)]
 fn f_jac_part_2_fma(u: &[f64; 1], w: &mut [f64; 15]) {
     f_jac_part_2::<true>(u, w)
+}
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
+fn f_jac_part_2_lanes(u: &[V; 1], w: &mut [V; 15]) {
+    let v32 = V::neg(w[1]);
+    w[7] = v32;
+    let v33 = V::mul(w[1], w[3]);
+    let v34 = V::mul(w[1], w[4]);
+    let v35 = V::mul(w[2], w[3]);
+    let v36 = V::mul(w[0], v33);
+    let v37 = V::mul(w[0], v34);
+    let v38 = V::mul(w[1], v33);
+    let v39 = V::fma(w[0], v35, v38);
+    let v40 = V::mul(v39, V::splat(0.25f64));
+    let v41 = V::mul(v37, V::splat(0.25f64));
+    let v42 = V::fma(v36, V::splat(-0.25f64), V::neg(w[13]));
+    let v43 = V::fma(u[0], w[0], V::neg(v40));
+    let v44 = V::neg(v41);
+    w[8] = v44;
+    let v45 = V::fma(w[0], V::splat(-14.715f64), v42);
+    w[9] = v45;
+    let v46 = V::fma(w[1], V::splat(-14.715f64), v43);
+    w[10] = v46;
+    let v47 = V::mul(V::splat(0.5f64), w[6]);
+    w[14] = v47;
 }
 /// Piece 3 of `f_jac` (statements in trace order).
 #[inline(always)]
@@ -393,63 +491,116 @@ fn f_jac_part_3_fma(
 ) {
     f_jac_part_3::<true>(w, xdot, a, b)
 }
-/// `f_jac` at K inputs (input k's outputs in the k-th references): every piece runs for all K before the next, so that its code is fetched once per block. Bit for bit `f_jac` at each input.
-pub fn f_jac_block<const K: usize>(
-    xs: [&[f64; 4]; K],
-    us: [&[f64; 1]; K],
-    xdots: [&mut [f64; 4]; K],
-    a_s: [&mut [[f64; 4]; 4]; K],
-    b_s: [&mut [[f64; 4]; 1]; K],
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
+fn f_jac_part_3_lanes(
+    w: &[V; 15],
+    xdot: &mut [V; 4],
+    a: &mut [[V; 4]; 4],
+    b: &mut [[V; 4]; 1],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if fma_available() {
-        unsafe { f_jac_block_fma(xs, us, xdots, a_s, b_s) };
-        return;
-    }
-    for k in 0..K {
-        f_jac_plain(xs[k], us[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k]);
-    }
+    let v48 = V::mul(V::splat(0.5f64), w[5]);
+    let v49 = V::recip(w[14]);
+    let v50 = V::mul(w[8], w[14]);
+    let v51 = V::mul(w[7], w[14]);
+    let v52 = V::mul(w[9], v48);
+    let v53 = V::fma(w[10], w[14], V::neg(v52));
+    let v54 = V::mul(v49, v53);
+    let v55 = V::mul(v49, v50);
+    let v56 = V::mul(v49, v51);
+    let v57 = V::mul(v49, v54);
+    a[1][3] = v57;
+    let v58 = V::mul(v49, v55);
+    a[3][3] = v58;
+    let v59 = V::mul(v49, v56);
+    b[0][3] = v59;
+    let v60 = V::mul(w[11], w[12]);
+    xdot[2] = v60;
+    let v61 = V::mul(w[9], v49);
+    xdot[3] = v61;
 }
-/// `f_jac_block` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA (`fma_available()`).
+/// `f_jac` at inputs k0..k0 + 4 of a block in the four lanes of each value (one input per lane), then each lane's outputs stored to its input's: bit for bit `f_jac` at each input, in about two thirds of the time of the four one after the other. Safety: only for a CPU with AVX2 and FMA (`fma_available()`); k0 + 4 <= K.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 #[allow(unused_variables)]
-fn f_jac_block_fma<const K: usize>(
+fn f_jac_lanes<const K: usize>(
+    xs: &[&[f64; 4]; K],
+    us: &[&[f64; 1]; K],
+    xdots: &mut [&mut [f64; 4]; K],
+    a_s: &mut [&mut [[f64; 4]; 4]; K],
+    b_s: &mut [&mut [[f64; 4]; 1]; K],
+    k0: usize,
+) {
+    let x: &[V; 4] = &::core::array::from_fn(|i| V(
+        ::core::array::from_fn(|l| xs[k0 + l][i]),
+    ));
+    let u: &[V; 1] = &::core::array::from_fn(|i| V(
+        ::core::array::from_fn(|l| us[k0 + l][i]),
+    ));
+    let mut lanes_xdot: [V; 4] = [V::ZERO; 4];
+    let xdot = &mut lanes_xdot;
+    let mut lanes_a: [[V; 4]; 4] = [[V::ZERO; 4]; 4];
+    let a = &mut lanes_a;
+    let mut lanes_b: [[V; 4]; 1] = [[V::ZERO; 4]; 1];
+    let b = &mut lanes_b;
+    let angles = [x[1]];
+    let flat: [f64; 4] = ::core::array::from_fn(|t| angles[t / 4].0[t % 4]);
+    let (s, c) = sin_cos::<true, 4>(&flat);
+    let sin: [V; 1] = ::core::array::from_fn(|k| V(
+        ::core::array::from_fn(|l| s[4 * k + l]),
+    ));
+    let cos: [V; 1] = ::core::array::from_fn(|k| V(
+        ::core::array::from_fn(|l| c[4 * k + l]),
+    ));
+    let mut w = [V::ZERO; 15];
+    xdot[0] = x[2];
+    xdot[1] = x[3];
+    a[2][0] = V::splat(1.0f64);
+    a[3][1] = V::splat(1.0f64);
+    f_jac_part_0_lanes(x, &sin, &cos, &mut w);
+    f_jac_part_1_lanes(u, &mut w, a, b);
+    f_jac_part_2_lanes(u, &mut w);
+    f_jac_part_3_lanes(&w, xdot, a, b);
+    ::gnms_solver::kernels::lanes::scatter(
+        &xdot[..],
+        xdots[k0..k0 + 4].iter_mut().map(|o| &mut o[..]),
+    );
+    ::gnms_solver::kernels::lanes::scatter(
+        a.as_flattened(),
+        a_s[k0..k0 + 4].iter_mut().map(|o| o.as_flattened_mut()),
+    );
+    ::gnms_solver::kernels::lanes::scatter(
+        b.as_flattened(),
+        b_s[k0..k0 + 4].iter_mut().map(|o| o.as_flattened_mut()),
+    );
+}
+/// `f_jac` at K inputs (input k's outputs in the k-th references): with FMA, each four in the lanes of `f_jac_lanes`, the rest one by one. Bit for bit `f_jac` at each input.
+pub fn f_jac_block<const K: usize>(
     xs: [&[f64; 4]; K],
     us: [&[f64; 1]; K],
-    xdots: [&mut [f64; 4]; K],
-    a_s: [&mut [[f64; 4]; 4]; K],
-    b_s: [&mut [[f64; 4]; 1]; K],
+    mut xdots: [&mut [f64; 4]; K],
+    mut a_s: [&mut [[f64; 4]; 4]; K],
+    mut b_s: [&mut [[f64; 4]; 1]; K],
 ) {
-    let mut sins = [[0.0f64; 1]; K];
-    let mut coss = [[0.0f64; 1]; K];
-    let mut ws = [[0.0f64; 15]; K];
-    for k in 0..K {
-        let (x, u) = (xs[k], us[k]);
-        let xdot = &mut *xdots[k];
-        let a = &mut *a_s[k];
-        let b = &mut *b_s[k];
-        let angles = [x[1]];
-        (sins[k], coss[k]) = sin_cos::<true, 1>(&angles);
-        *a = [[0.0; 4]; 4];
-        *b = [[0.0; 4]; 1];
-        xdot[0] = x[2];
-        xdot[1] = x[3];
-        a[2][0] = 1.0f64;
-        a[3][1] = 1.0f64;
+    #[cfg(target_arch = "x86_64")]
+    if fma_available() {
+        let lanes = K / 4 * 4;
+        for k0 in (0..lanes).step_by(4) {
+            unsafe { f_jac_lanes(&xs, &us, &mut xdots, &mut a_s, &mut b_s, k0) };
+        }
+        for k in lanes..K {
+            unsafe {
+                f_jac_fma(xs[k], us[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k])
+            };
+        }
+        return;
     }
     for k in 0..K {
-        f_jac_part_0_fma(xs[k], &sins[k], &coss[k], &mut ws[k]);
-    }
-    for k in 0..K {
-        f_jac_part_1_fma(us[k], &mut ws[k], &mut *a_s[k], &mut *b_s[k]);
-    }
-    for k in 0..K {
-        f_jac_part_2_fma(us[k], &mut ws[k]);
-    }
-    for k in 0..K {
-        f_jac_part_3_fma(&ws[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k]);
+        f_jac_plain(xs[k], us[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k]);
     }
 }
 /// The generated `cartpole_split` model as the solver sees it: `f` and `f_jac` on nalgebra vectors, writing the Jacobians straight into the caller's matrices.

@@ -19,6 +19,8 @@ use ::gnms_solver::kernels::madd;
 #[cfg(target_arch = "x86_64")]
 use ::gnms_solver::kernels::fma_available;
 use ::gnms_solver::kernels::sin_cos;
+#[cfg(target_arch = "x86_64")]
+use ::gnms_solver::kernels::lanes::F64x4 as V;
 /// x' = f(x, u).
 pub fn f(x: &[f64; 4], u: &[f64; 2], xdot: &mut [f64; 4]) {
     #[cfg(target_arch = "x86_64")]
@@ -332,6 +334,145 @@ fn f_jac_part_0_fma(
 ) {
     f_jac_part_0::<true>(x, u, sin, cos, xdot, a, fac)
 }
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+#[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
+#[allow(clippy::too_many_arguments)]
+fn f_jac_part_0_lanes(
+    x: &[V; 4],
+    u: &[V; 2],
+    sin: &[V; 2],
+    cos: &[V; 2],
+    xdot: &mut [V; 4],
+    a: &mut [[V; 4]; 4],
+    fac: &mut [V; 3],
+) {
+    let v0 = sin[0];
+    let v1 = cos[0];
+    let v2 = sin[1];
+    let v3 = cos[1];
+    let v4 = V::neg(v2);
+    let v5 = V::mul(x[2], V::splat(-0.5f64));
+    let v6 = V::mul(v3, v5);
+    let v7 = V::mul(v2, v5);
+    let v8 = V::add(x[2], x[3]);
+    let v9 = V::mul(v3, V::splat(-0.25f64));
+    let v10 = V::fma(V::splat(-0.5f64), v9, V::splat(0.083433333333333f64));
+    let v11 = V::fma(v9, V::splat(-0.5f64), V::splat(0.083433333333333f64));
+    let v12 = V::fma(v9, V::splat(-0.5f64), v11);
+    let v13 = V::sub(v12, V::splat(-0.25f64));
+    let v14 = V::add(V::splat(0.083433333333333f64), v13);
+    let v15 = V::mul(v0, V::splat(-9.81f64));
+    let v16 = V::mul(v1, V::splat(9.81f64));
+    let v17 = V::mul(v3, v15);
+    let v18 = V::mul(v4, v16);
+    let v19 = V::fma(v3, v15, v18);
+    let v20 = V::mul(v2, v15);
+    let v21 = V::fma(v3, v16, v20);
+    let v22 = V::fma(V::neg(x[3]), v7, v19);
+    let v23 = V::fma(x[3], v6, v21);
+    let v24 = V::mul(v8, V::splat(-0.25f64));
+    let v25 = V::fma(v3, v5, v24);
+    let v26 = V::mul(v6, v7);
+    let v27 = V::fma(v7, v25, V::neg(v26));
+    let v28 = V::fma(V::splat(-0.25f64), v22, v27);
+    let v29 = V::fma(v7, v8, v22);
+    let v30 = V::fma(V::neg(v8), v25, v23);
+    let v31 = V::mul(v3, v29);
+    let v32 = V::fma(v2, v30, v31);
+    let v33 = V::fma(V::splat(-0.5f64), v32, v28);
+    let v34 = V::fma(V::splat(-0.25f64), v15, v33);
+    let v35 = V::mul(v10, V::splat(3.4620250229148986f64));
+    let v36 = V::fma(V::neg(v35), v35, v14);
+    let v37 = V::sqrt(v36);
+    let v38 = V::recip(v37);
+    let v39 = V::mul(v38, v38);
+    let v40 = V::mul(V::splat(3.4620250229148986f64), v35);
+    fac[0] = v40;
+    let v41 = V::neg(v39);
+    fac[1] = v41;
+    let v42 = V::sub(u[0], v34);
+    let v43 = V::sub(u[1], v28);
+    let v44 = V::fma(V::neg(v40), v43, v42);
+    let v45 = V::mul(v39, v44);
+    xdot[2] = v45;
+    let v46 = V::mul(v43, V::splat(11.985617259288905f64));
+    let v47 = V::fma(V::neg(v40), v45, v46);
+    xdot[3] = v47;
+    let v48 = V::mul(V::splat(-9.81f64), v1);
+    let v49 = V::fma(V::splat(-0.5f64), v45, v15);
+    let v50 = V::mul(v3, v48);
+    let v51 = V::fma(v3, v49, v18);
+    let v52 = V::fma(V::neg(v2), v15, v50);
+    let v53 = V::mul(v2, v49);
+    let v54 = V::fma(v3, v16, v53);
+    let v55 = V::fma(v2, v48, v17);
+    let v56 = V::fma(v39, v44, v47);
+    let v57 = V::fma(V::neg(x[3]), v7, v51);
+    let v58 = V::fma(x[3], v6, v54);
+    let v59 = V::mul(V::splat(-0.25f64), v52);
+    a[0][3] = v59;
+    let v60 = V::fma(V::splat(-0.25f64), v56, v57);
+    let v61 = V::fma(v7, v8, v60);
+    let v62 = V::fma(V::neg(v8), v25, v58);
+    let v63 = V::mul(v3, v52);
+    let v64 = V::fma(v2, v55, v63);
+    let v65 = V::mul(v3, v62);
+    let v66 = V::mul(V::splat(-0.5f64), v64);
+    let v67 = V::fma(V::splat(-0.25f64), v52, v66);
+    let v68 = V::fma(V::splat(-0.25f64), v48, v67);
+    a[0][2] = v68;
+    let v69 = V::mul(v4, v5);
+    let v70 = V::mul(v4, v49);
+    let v71 = V::fma(V::neg(v16), v3, v70);
+    let v72 = V::fma(V::neg(x[3]), v6, v71);
+    let v73 = V::fma(x[3], v69, v51);
+    let v74 = V::mul(v6, v25);
+    let v75 = V::mul(v7, v69);
+    let v76 = V::fma(v7, v69, v74);
+    let v77 = V::fma(v6, v6, v75);
+    let v78 = V::sub(v76, v77);
+    let v79 = V::fma(V::splat(-0.25f64), v72, v78);
+    a[1][3] = v79;
+    let v80 = V::fma(v6, v8, v72);
+    let v81 = V::fma(V::neg(v8), v69, v73);
+    let v82 = V::mul(v3, v80);
+    let v83 = V::fma(V::neg(v2), v61, v82);
+    let v84 = V::fma(v2, v81, v65);
+    let v85 = V::add(v83, v84);
+    let v86 = V::fma(V::splat(-0.5f64), v85, v79);
+    a[1][2] = v86;
+    let v87 = V::mul(v3, V::splat(-0.5f64));
+    let v88 = V::mul(v2, V::splat(-0.5f64));
+    let v89 = V::mul(x[3], v88);
+    let v90 = V::fma(v3, V::splat(-0.5f64), V::splat(-0.25f64));
+    let v91 = V::mul(v7, v90);
+    let v92 = V::fma(v25, v88, v91);
+    let v93 = V::mul(v7, v87);
+    let v94 = V::fma(v6, v88, v93);
+    let v95 = V::sub(v92, v94);
+    let v96 = V::fma(v8, v88, v7);
+    let v97 = V::fma(v8, v90, v25);
+    let v98 = V::fma(V::splat(0.25f64), v89, v95);
+    a[2][3] = v98;
+    let v99 = V::fma(V::neg(x[3]), v88, v96);
+    let v100 = V::fma(x[3], v87, V::neg(v97));
+    let v101 = V::mul(v2, v100);
+    let v102 = V::fma(v3, v99, v101);
+    let v103 = V::fma(V::splat(-0.5f64), v102, v98);
+    a[2][2] = v103;
+    let v104 = V::mul(V::splat(0.25f64), v7);
+    let v105 = V::fma(v8, V::splat(-0.25f64), v25);
+    let v106 = V::fma(v7, V::splat(-0.25f64), v104);
+    a[3][3] = v106;
+    let v107 = V::fma(v2, v5, V::neg(v7));
+    let v108 = V::fma(v3, v5, V::neg(v105));
+    let v109 = V::mul(v2, v108);
+    let v110 = V::fma(v3, v107, v109);
+    let v111 = V::fma(V::splat(-0.5f64), v110, v106);
+    a[3][2] = v111;
+}
 /// Finishes `f_jac`: maps each column's `r` to `U^-1 E U^-T r` in place at rows 2..4          of the listed columns of `a` (then `b` as `4 + k`), with the factor `fac` the          straight-line code computed.
 #[cfg(not(target_arch = "x86_64"))]
 #[inline(never)]
@@ -410,69 +551,104 @@ fn f_jac_solve_fma(fac: &[f64; 3], a: &mut [[f64; 4]; 4], b: &mut [[f64; 4]; 2])
         }
     }
 }
-/// `f_jac` at K inputs (input k's outputs in the k-th references): every piece runs for all K before the next, so that its code is fetched once per block. Bit for bit `f_jac` at each input.
-pub fn f_jac_block<const K: usize>(
-    xs: [&[f64; 4]; K],
-    us: [&[f64; 2]; K],
-    xdots: [&mut [f64; 4]; K],
-    a_s: [&mut [[f64; 4]; 4]; K],
-    b_s: [&mut [[f64; 4]; 2]; K],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if fma_available() {
-        unsafe { f_jac_block_fma(xs, us, xdots, a_s, b_s) };
-        return;
-    }
-    for k in 0..K {
-        f_jac_plain(xs[k], us[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k]);
+/// `f_jac_solve_fma`'s operations, in its order, on one column of four states' lanes at a time (the lane instance's solve).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+fn f_jac_solve_lanes(fac: &[V; 3], a: &mut [[V; 4]; 4], b: &mut [[V; 4]; 2]) {
+    const COLUMNS: [usize; 6] = [0, 1, 2, 3, 4, 5];
+    for &j in &COLUMNS {
+        let c = if j < 4 { &mut a[j] } else { &mut b[j - 4] };
+        let mut v0 = c[2];
+        let mut v1 = c[3];
+        v0 = V::fma(V::neg(fac[0]), v1, v0);
+        v0 = V::mul(fac[1], v0);
+        v1 = V::mul(fac[2], v1);
+        v1 = V::fma(V::neg(fac[0]), v0, v1);
+        c[2] = v0;
+        c[3] = v1;
     }
 }
-/// `f_jac_block` with fused multiply-adds. Safety: only for a CPU with AVX2 and FMA (`fma_available()`).
+/// `f_jac` at inputs k0..k0 + 4 of a block in the four lanes of each value (one input per lane), then each lane's outputs stored to its input's: bit for bit `f_jac` at each input, in about two thirds of the time of the four one after the other. Safety: only for a CPU with AVX2 and FMA (`fma_available()`); k0 + 4 <= K.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 #[allow(unused_variables)]
-fn f_jac_block_fma<const K: usize>(
+fn f_jac_lanes<const K: usize>(
+    xs: &[&[f64; 4]; K],
+    us: &[&[f64; 2]; K],
+    xdots: &mut [&mut [f64; 4]; K],
+    a_s: &mut [&mut [[f64; 4]; 4]; K],
+    b_s: &mut [&mut [[f64; 4]; 2]; K],
+    k0: usize,
+) {
+    let x: &[V; 4] = &::core::array::from_fn(|i| V(
+        ::core::array::from_fn(|l| xs[k0 + l][i]),
+    ));
+    let u: &[V; 2] = &::core::array::from_fn(|i| V(
+        ::core::array::from_fn(|l| us[k0 + l][i]),
+    ));
+    let mut lanes_xdot: [V; 4] = [V::ZERO; 4];
+    let xdot = &mut lanes_xdot;
+    let mut lanes_a: [[V; 4]; 4] = [[V::ZERO; 4]; 4];
+    let a = &mut lanes_a;
+    let mut lanes_b: [[V; 4]; 2] = [[V::ZERO; 4]; 2];
+    let b = &mut lanes_b;
+    let angles = [x[0], x[1]];
+    let flat: [f64; 8] = ::core::array::from_fn(|t| angles[t / 4].0[t % 4]);
+    let (s, c) = sin_cos::<true, 8>(&flat);
+    let sin: [V; 2] = ::core::array::from_fn(|k| V(
+        ::core::array::from_fn(|l| s[4 * k + l]),
+    ));
+    let cos: [V; 2] = ::core::array::from_fn(|k| V(
+        ::core::array::from_fn(|l| c[4 * k + l]),
+    ));
+    let mut fac = [V::ZERO; 3];
+    xdot[0] = x[2];
+    xdot[1] = x[3];
+    a[2][0] = V::splat(1.0f64);
+    a[3][1] = V::splat(1.0f64);
+    b[0][2] = V::splat(-1.0f64);
+    b[1][3] = V::splat(-1.0f64);
+    fac[2] = V::splat(-11.985617259288905f64);
+    f_jac_part_0_lanes(x, u, &sin, &cos, xdot, a, &mut fac);
+    f_jac_solve_lanes(&fac, a, b);
+    ::gnms_solver::kernels::lanes::scatter(
+        &xdot[..],
+        xdots[k0..k0 + 4].iter_mut().map(|o| &mut o[..]),
+    );
+    ::gnms_solver::kernels::lanes::scatter(
+        a.as_flattened(),
+        a_s[k0..k0 + 4].iter_mut().map(|o| o.as_flattened_mut()),
+    );
+    ::gnms_solver::kernels::lanes::scatter(
+        b.as_flattened(),
+        b_s[k0..k0 + 4].iter_mut().map(|o| o.as_flattened_mut()),
+    );
+}
+/// `f_jac` at K inputs (input k's outputs in the k-th references): with FMA, each four in the lanes of `f_jac_lanes`, the rest one by one. Bit for bit `f_jac` at each input.
+pub fn f_jac_block<const K: usize>(
     xs: [&[f64; 4]; K],
     us: [&[f64; 2]; K],
-    xdots: [&mut [f64; 4]; K],
-    a_s: [&mut [[f64; 4]; 4]; K],
-    b_s: [&mut [[f64; 4]; 2]; K],
+    mut xdots: [&mut [f64; 4]; K],
+    mut a_s: [&mut [[f64; 4]; 4]; K],
+    mut b_s: [&mut [[f64; 4]; 2]; K],
 ) {
-    let mut sins = [[0.0f64; 2]; K];
-    let mut coss = [[0.0f64; 2]; K];
-    let mut facs = [[0.0f64; 3]; K];
-    for k in 0..K {
-        let (x, u) = (xs[k], us[k]);
-        let xdot = &mut *xdots[k];
-        let a = &mut *a_s[k];
-        let b = &mut *b_s[k];
-        let fac = &mut facs[k];
-        let angles = [x[0], x[1]];
-        (sins[k], coss[k]) = sin_cos::<true, 2>(&angles);
-        *a = [[0.0; 4]; 4];
-        *b = [[0.0; 4]; 2];
-        xdot[0] = x[2];
-        xdot[1] = x[3];
-        a[2][0] = 1.0f64;
-        a[3][1] = 1.0f64;
-        b[0][2] = -1.0f64;
-        b[1][3] = -1.0f64;
-        fac[2] = -11.985617259288905f64;
+    #[cfg(target_arch = "x86_64")]
+    if fma_available() {
+        let lanes = K / 4 * 4;
+        for k0 in (0..lanes).step_by(4) {
+            unsafe { f_jac_lanes(&xs, &us, &mut xdots, &mut a_s, &mut b_s, k0) };
+        }
+        for k in lanes..K {
+            unsafe {
+                f_jac_fma(xs[k], us[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k])
+            };
+        }
+        return;
     }
     for k in 0..K {
-        f_jac_part_0_fma(
-            xs[k],
-            us[k],
-            &sins[k],
-            &coss[k],
-            &mut *xdots[k],
-            &mut *a_s[k],
-            &mut facs[k],
-        );
-    }
-    for k in 0..K {
-        f_jac_solve_fma(&facs[k], &mut *a_s[k], &mut *b_s[k]);
+        f_jac_plain(xs[k], us[k], &mut *xdots[k], &mut *a_s[k], &mut *b_s[k]);
     }
 }
 /// The generated `double_pendulum` model as the solver sees it: `f` and `f_jac` on nalgebra vectors, writing the Jacobians straight into the caller's matrices.

@@ -1,5 +1,5 @@
-//! The block entry `f_jac_block` (every piece for all states of a block before the next piece) gives
-//! each state's `f_jac` (f, A_c, B_c) bit for bit, directly and through `ContinuousModel::f_jac_block`, whose
+//! The block entry `f_jac_block` (four states at a time in the lanes of the lane instance, the rest
+//! one by one) gives each state's `f_jac` (f, A_c, B_c) bit for bit, directly and through `ContinuousModel::f_jac_block`, whose
 //! blocks of four leave a remainder done one by one.
 
 use gnms_generated::{arm6, cartpole_split, double_pendulum, hyq};
@@ -59,9 +59,10 @@ fn model_blocks_equal_one_state_at_a_time_bit_for_bit() {
     }
 }
 
+/// Seven inputs: the first four in the lanes of one `f_jac_lanes` call, the other three one by one.
 #[test]
 fn the_block_entry_writes_each_states_f_and_jacobians() {
-    const K: usize = 3;
+    const K: usize = 7;
     let pts: Vec<_> = (0..K).map(|k| point::<36, 12>(k, Some((5, 0.6)))).collect();
     let xs: [[f64; 36]; K] = std::array::from_fn(|k| pts[k].0.data.0[0]);
     let us: [[f64; 12]; K] = std::array::from_fn(|k| pts[k].1.data.0[0]);

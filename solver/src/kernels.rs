@@ -1443,5 +1443,7 @@ pub const fn stage_flops(nx: usize, nu: usize) -> usize {
 mod trig;
 pub use trig::{sin_cos, SIN_COS_BOUND};
 
+pub mod lanes;
+
 #[cfg(test)]
 mod tests;
