@@ -48,6 +48,28 @@ pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
             *f = self.f_jac(x, u, a, b);
         }
     }
+
+    /// [`Self::f_jac_block`] for states scattered over the caller's storage: input i is `*x[i]`,
+    /// `*u[i]`, its outputs go to `*xdot[i]`, `*a_c[i]`, `*b_c[i]` (the five slices have one
+    /// length; the solver passes up to four). The solver's lockstep rollouts step several shooting
+    /// intervals side by side, each stage writing its sensitivities into its own slot. By default
+    /// [`Self::f_jac`] one after the other; generated models run their piece-major block code for
+    /// every four inputs (the same values bit for bit). Slices of references rather than a
+    /// const-generic method: one compiled instance in the model's crate, which the contiguous
+    /// [`Self::f_jac_block`] shares, and the trait stays `dyn`-compatible.
+    fn f_jac_lanes(
+        &self,
+        x: &[&SVector<f64, NX>],
+        u: &[&SVector<f64, NU>],
+        xdot: &mut [&mut SVector<f64, NX>],
+        a_c: &mut [&mut SMatrix<f64, NX, NX>],
+        b_c: &mut [&mut SMatrix<f64, NX, NU>],
+    ) {
+        let out = xdot.iter_mut().zip(a_c).zip(b_c);
+        for ((x, u), ((f, a), b)) in x.iter().zip(u).zip(out) {
+            **f = self.f_jac(x, u, a, b);
+        }
+    }
 }
 
 /// The discrete map of one control interval, F(x_n, u_n), and its sensitivities A_n, B_n: what the solver
@@ -118,6 +140,25 @@ pub trait DiscreteDynamics<const NX: usize, const NU: usize>: Sync {
         (self.step(n, x, u), t)
     }
 
+    /// [`Self::step_factored`] for several stages side by side, typically of different shooting
+    /// intervals (lane i: stage `n[i]` from `*x[i]`, `*u[i]`, its sensitivities into `*a[i]`,
+    /// `*b[i]`, its return value into `out[i]`; the slices have one length, up to four from the
+    /// solver). Every lane's results are bit for bit those of [`Self::step_factored`]. By default
+    /// one lane after the other; [`crate::Integrated`], when its steps yield the sensitivities,
+    /// takes the lanes' f, A_c, B_c from one [`ContinuousModel::f_jac_lanes`]. The solver's
+    /// rollouts call it only when [`Self::step_yields_sensitivities`].
+    fn step_factored_lanes(
+        &self,
+        n: &[usize],
+        x: &[&SVector<f64, NX>],
+        u: &[&SVector<f64, NU>],
+        a: &mut [&mut SMatrix<f64, NX, NX>],
+        b: &mut [&mut SMatrix<f64, NX, NU>],
+        out: &mut [(SVector<f64, NX>, bool)],
+    ) {
+        lanes_one_by_one(self, n, x, u, a, b, out);
+    }
+
     /// [`Self::sensitivities_factored`] for the stages n0, n0 + 1, ... of a block (stage n0 + i
     /// from `x[i]`, `u[i]` into `a[i]`, `b[i]`, `factored[i]`; the slices have one length). By
     /// default one stage after the other; [`crate::Integrated`]'s backward Euler takes the
@@ -151,5 +192,23 @@ pub(crate) fn factored_one_by_one<D, const NX: usize, const NU: usize>(
     let models = a.iter_mut().zip(b.iter_mut()).zip(factored.iter_mut());
     for (i, ((x, u), ((a, b), t))) in x.iter().zip(u).zip(models).enumerate() {
         *t = d.sensitivities_factored(n0 + i, x, u, a, b);
+    }
+}
+
+/// [`DiscreteDynamics::step_factored_lanes`] as one [`DiscreteDynamics::step_factored`] per lane.
+pub(crate) fn lanes_one_by_one<D, const NX: usize, const NU: usize>(
+    d: &D,
+    n: &[usize],
+    x: &[&SVector<f64, NX>],
+    u: &[&SVector<f64, NU>],
+    a: &mut [&mut SMatrix<f64, NX, NX>],
+    b: &mut [&mut SMatrix<f64, NX, NU>],
+    out: &mut [(SVector<f64, NX>, bool)],
+) where
+    D: DiscreteDynamics<NX, NU> + ?Sized,
+{
+    let lanes = a.iter_mut().zip(b.iter_mut()).zip(out.iter_mut());
+    for (((n, x), u), ((a, b), out)) in n.iter().zip(x).zip(u).zip(lanes) {
+        *out = d.step_factored(*n, x, u, a, b);
     }
 }

@@ -23,7 +23,7 @@
 //!
 //! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
 
-use crate::dynamics::{factored_one_by_one, ContinuousModel, DiscreteDynamics};
+use crate::dynamics::{factored_one_by_one, lanes_one_by_one, ContinuousModel, DiscreteDynamics};
 use crate::kernels::{madd, mul_nn, Accum, Isa};
 use nalgebra::{SMatrix, SVector};
 
@@ -167,9 +167,30 @@ fn implicit_euler<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
     a: &mut SMatrix<f64, NX, NX>,
     b: &mut SMatrix<f64, NX, NU>,
 ) -> SVector<f64, NX> {
+    let f = m.f_jac(x, u, a, b);
+    implicit_euler_from(m, x, u, h, a, b, f)
+}
+
+/// [`implicit_euler`] from `f` = f(x, u) and A_c, B_c at (x, u) in `a`, `b`: what it does after
+/// its f_jac, the retry's f_jac included (the failed elimination has overwritten A_c).
+fn implicit_euler_from<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
+    m: &M,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    h: f64,
+    a: &mut SMatrix<f64, NX, NX>,
+    b: &mut SMatrix<f64, NX, NU>,
+    mut f: SVector<f64, NX>,
+) -> SVector<f64, NX> {
     let lead = m.positions();
-    for lead in [lead, 0].into_iter().take(1 + (lead > 0) as usize) {
-        let f = m.f_jac(x, u, a, b);
+    for (retry, lead) in [lead, 0]
+        .into_iter()
+        .take(1 + (lead > 0) as usize)
+        .enumerate()
+    {
+        if retry > 0 {
+            f = m.f_jac(x, u, a, b);
+        }
         *a *= -h;
         for i in 0..NX {
             a[(i, i)] += 1.0;
@@ -811,6 +832,36 @@ where
         }
         let t = self.sensitivities_factored(n, x, u, a, b);
         (self.step(n, x, u), t)
+    }
+
+    /// When the steps yield the sensitivities: the lanes' f, A_c, B_c from one
+    /// [`ContinuousModel::f_jac_lanes`] per [`LOCKSTEP`] lanes, then each lane's elimination as
+    /// [`Self::step_factored`] does it (its retry and NaN on failure included), so every lane is
+    /// bit for bit that step.
+    fn step_factored_lanes(
+        &self,
+        n: &[usize],
+        x: &[&SVector<f64, NX>],
+        u: &[&SVector<f64, NU>],
+        a: &mut [&mut SMatrix<f64, NX, NX>],
+        b: &mut [&mut SMatrix<f64, NX, NU>],
+        out: &mut [(SVector<f64, NX>, bool)],
+    ) {
+        if !self.step_yields_sensitivities() {
+            return lanes_one_by_one(self, n, x, u, a, b, out);
+        }
+        let h = self.settings.dt;
+        let mut f = [SVector::<f64, NX>::zeros(); LOCKSTEP];
+        let outputs = a.chunks_mut(LOCKSTEP).zip(b.chunks_mut(LOCKSTEP));
+        let chunks = x.chunks(LOCKSTEP).zip(u.chunks(LOCKSTEP)).zip(outputs);
+        for (((x, u), (a, b)), out) in chunks.zip(out.chunks_mut(LOCKSTEP)) {
+            let k = x.len();
+            self.model.f_jac_lanes(x, u, &mut f.each_mut()[..k], a, b);
+            let lanes = a.iter_mut().zip(b.iter_mut()).zip(out).zip(f);
+            for ((x, u), (((a, b), out), f)) in x.iter().zip(u).zip(lanes) {
+                *out = (implicit_euler_from(&self.model, x, u, h, a, b, f), true);
+            }
+        }
     }
 
     /// Backward Euler: the block's A_c, B_c from one [`ContinuousModel::f_jac_block`], then each
@@ -1675,6 +1726,107 @@ mod tests {
                 .unwrap()
                 .step_yields_sensitivities());
         }
+    }
+
+    /// [`Mech4`] with its f_jac_lanes counted, to see the lockstep step take them.
+    struct Mech4Lanes(std::sync::atomic::AtomicUsize);
+
+    impl ContinuousModel<4, 1> for Mech4Lanes {
+        fn f(&self, x: &SVector<f64, 4>, u: &SVector<f64, 1>) -> SVector<f64, 4> {
+            Mech4.f(x, u)
+        }
+        fn f_jac(
+            &self,
+            x: &SVector<f64, 4>,
+            u: &SVector<f64, 1>,
+            a_c: &mut SMatrix<f64, 4, 4>,
+            b_c: &mut SMatrix<f64, 4, 1>,
+        ) -> SVector<f64, 4> {
+            Mech4.f_jac(x, u, a_c, b_c)
+        }
+        fn positions(&self) -> usize {
+            Mech4.positions()
+        }
+        fn f_jac_lanes(
+            &self,
+            x: &[&SVector<f64, 4>],
+            u: &[&SVector<f64, 1>],
+            xdot: &mut [&mut SVector<f64, 4>],
+            a_c: &mut [&mut SMatrix<f64, 4, 4>],
+            b_c: &mut [&mut SMatrix<f64, 4, 1>],
+        ) {
+            assert!(x.len() <= LOCKSTEP);
+            self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            Mech4.f_jac_lanes(x, u, xdot, a_c, b_c)
+        }
+    }
+
+    #[test]
+    fn lockstep_implicit_steps_are_the_one_by_one_steps_bit_for_bit() {
+        let dt = 0.1;
+        // Ordinary states, ones whose position block is singular (v0 = 1 / dt: the retry without
+        // the restriction) and ones that are not finite (NaN), in lanes of every count up to 9.
+        let state = |k: usize| {
+            let s = k as f64;
+            match k % 5 {
+                2 => SVector::from([0.3, -0.2, 10.0, 0.4]),
+                4 if k > 5 => SVector::from([0.3, f64::NAN, 0.9, 0.4]),
+                _ => SVector::from([0.3 * s.sin(), -0.2, 0.9 - 0.1 * s, 0.4]),
+            }
+        };
+        let d = Integrated::new(Mech4Lanes(0.into()), implicit(1, dt)).unwrap();
+        let bits = |m: &[f64]| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for len in 0..=9 {
+            let x: Vec<_> = (0..len).map(state).collect();
+            let u: Vec<_> = (0..len)
+                .map(|k| SVector::from([0.7 - 0.1 * k as f64]))
+                .collect();
+            let n: Vec<usize> = (0..len).map(|k| 3 * k).collect();
+            let mut a = vec![SMatrix::<f64, 4, 4>::zeros(); len];
+            let mut g = vec![SMatrix::<f64, 4, 1>::zeros(); len];
+            let mut out = vec![(SVector::zeros(), false); len];
+            let (xr, ur): (Vec<_>, Vec<_>) = x.iter().zip(&u).unzip();
+            let calls = d.model().0.swap(0, std::sync::atomic::Ordering::Relaxed);
+            assert_eq!(calls, 0);
+            d.step_factored_lanes(
+                &n,
+                &xr,
+                &ur,
+                &mut a.iter_mut().collect::<Vec<_>>(),
+                &mut g.iter_mut().collect::<Vec<_>>(),
+                &mut out,
+            );
+            let calls = d.model().0.swap(0, std::sync::atomic::Ordering::Relaxed);
+            assert_eq!(
+                calls,
+                len.div_ceil(LOCKSTEP),
+                "f_jac_lanes calls for {len} lanes"
+            );
+            for k in 0..len {
+                let (mut ak, mut gk) = (SMatrix::zeros(), SMatrix::zeros());
+                let (next, t) = d.step_factored(n[k], &x[k], &u[k], &mut ak, &mut gk);
+                assert!(t && out[k].1);
+                assert_eq!(
+                    bits(out[k].0.as_slice()),
+                    bits(next.as_slice()),
+                    "x+ {k}/{len}"
+                );
+                assert_eq!(bits(a[k].as_slice()), bits(ak.as_slice()), "A {k}/{len}");
+                assert_eq!(bits(g[k].as_slice()), bits(gk.as_slice()), "G {k}/{len}");
+            }
+        }
+        // Without steps that yield the sensitivities, one step_factored per lane.
+        let d = Integrated::new(Mech4Lanes(0.into()), implicit(2, dt)).unwrap();
+        let (x, u) = (state(1), SVector::from([0.7]));
+        let (mut a, mut g) = (SMatrix::zeros(), SMatrix::zeros());
+        let mut out = [(SVector::zeros(), true)];
+        d.step_factored_lanes(&[0], &[&x], &[&u], &mut [&mut a], &mut [&mut g], &mut out);
+        let (mut ak, mut gk) = (SMatrix::zeros(), SMatrix::zeros());
+        let (next, t) = d.step_factored(0, &x, &u, &mut ak, &mut gk);
+        assert_eq!(out[0].1, t);
+        assert_eq!(bits(out[0].0.as_slice()), bits(next.as_slice()));
+        assert_eq!(bits(a.as_slice()), bits(ak.as_slice()));
+        assert_eq!(d.model().0.load(std::sync::atomic::Ordering::Relaxed), 0);
     }
 
     #[test]
