@@ -457,7 +457,8 @@ impl<'a> Builder<'a> {
                 }
             }
         });
-        // Blocks of stages through the piece-major `f_jac_block` (the rest of a block one by one).
+        // Blocks of stages, contiguous (`f_jac_block`) or scattered (`f_jac_lanes`, the solver's
+        // lockstep rollouts), through the piece-major free `f_jac_block` (the rest one by one).
         let f_jac_block_fn = f_jac_stats.block.then(|| {
             let k = Literal::usize_unsuffixed(F_JAC_BLOCK);
             quote! {
@@ -486,6 +487,33 @@ impl<'a> Builder<'a> {
                     let rest = f_rest.iter_mut().zip(a_rest).zip(b_rest);
                     for ((x, u), ((f, a), b)) in x_rest.iter().zip(u_rest).zip(rest) {
                         *f = self.f_jac(x, u, a, b);
+                    }
+                }
+                fn f_jac_lanes(
+                    &self,
+                    x: &[&::nalgebra::SVector<f64, #nxl>],
+                    u: &[&::nalgebra::SVector<f64, #nul>],
+                    xdot: &mut [&mut ::nalgebra::SVector<f64, #nxl>],
+                    a_c: &mut [&mut ::nalgebra::SMatrix<f64, #nxl, #nxl>],
+                    b_c: &mut [&mut ::nalgebra::SMatrix<f64, #nxl, #nul>],
+                ) {
+                    let (xk, x_rest) = x.as_chunks::<#k>();
+                    let (uk, u_rest) = u.as_chunks::<#k>();
+                    let (fk, f_rest) = xdot.as_chunks_mut::<#k>();
+                    let (ak, a_rest) = a_c.as_chunks_mut::<#k>();
+                    let (bk, b_rest) = b_c.as_chunks_mut::<#k>();
+                    for ((x, u), ((f, a), b)) in xk.iter().zip(uk).zip(fk.iter_mut().zip(ak).zip(bk)) {
+                        f_jac_block(
+                            x.map(|v| &v.data.0[0]),
+                            u.map(|v| &v.data.0[0]),
+                            f.each_mut().map(|v| &mut v.data.0[0]),
+                            a.each_mut().map(|m| &mut m.data.0),
+                            b.each_mut().map(|m| &mut m.data.0),
+                        );
+                    }
+                    let rest = f_rest.iter_mut().zip(a_rest).zip(b_rest);
+                    for ((x, u), ((f, a), b)) in x_rest.iter().zip(u_rest).zip(rest) {
+                        **f = self.f_jac(x, u, a, b);
                     }
                 }
             }

@@ -26090,6 +26090,34 @@ impl ::gnms_solver::ContinuousModel<36, 12> for HyqModel {
             *f = self.f_jac(x, u, a, b);
         }
     }
+    fn f_jac_lanes(
+        &self,
+        x: &[&::nalgebra::SVector<f64, 36>],
+        u: &[&::nalgebra::SVector<f64, 12>],
+        xdot: &mut [&mut ::nalgebra::SVector<f64, 36>],
+        a_c: &mut [&mut ::nalgebra::SMatrix<f64, 36, 36>],
+        b_c: &mut [&mut ::nalgebra::SMatrix<f64, 36, 12>],
+    ) {
+        let (xk, x_rest) = x.as_chunks::<4>();
+        let (uk, u_rest) = u.as_chunks::<4>();
+        let (fk, f_rest) = xdot.as_chunks_mut::<4>();
+        let (ak, a_rest) = a_c.as_chunks_mut::<4>();
+        let (bk, b_rest) = b_c.as_chunks_mut::<4>();
+        for ((x, u), ((f, a), b)) in xk.iter().zip(uk).zip(fk.iter_mut().zip(ak).zip(bk))
+        {
+            f_jac_block(
+                x.map(|v| &v.data.0[0]),
+                u.map(|v| &v.data.0[0]),
+                f.each_mut().map(|v| &mut v.data.0[0]),
+                a.each_mut().map(|m| &mut m.data.0),
+                b.each_mut().map(|m| &mut m.data.0),
+            );
+        }
+        let rest = f_rest.iter_mut().zip(a_rest).zip(b_rest);
+        for ((x, u), ((f, a), b)) in x_rest.iter().zip(u_rest).zip(rest) {
+            **f = self.f_jac(x, u, a, b);
+        }
+    }
     fn positions(&self) -> usize {
         18
     }

@@ -1,9 +1,13 @@
 //! The block entry `f_jac_block` (every piece for all states of a block before the next piece) gives
-//! each state's `f_jac` (f, A_c, B_c) bit for bit, directly and through `ContinuousModel::f_jac_block`, whose
-//! blocks of four leave a remainder done one by one.
+//! each state's `f_jac` (f, A_c, B_c) bit for bit, directly and through `ContinuousModel::f_jac_block`
+//! and `ContinuousModel::f_jac_lanes` (scattered states), whose blocks of four leave a remainder done
+//! one by one; and so the lockstep implicit Euler step (`DiscreteDynamics::step_factored_lanes`)
+//! is the one-state step.
 
 use gnms_generated::{arm6, cartpole_split, double_pendulum, hyq};
-use gnms_solver::ContinuousModel;
+use gnms_solver::{
+    ContinuousModel, DiscreteDynamics, Integrated, IntegratorSettings, Scheme, Sensitivity,
+};
 use nalgebra::{SMatrix, SVector};
 
 /// State k of a set of test points: moderate angles and rates, different for every k, `x[z]` set to
@@ -46,6 +50,61 @@ where
         assert_eq!(bits(&a[k]), bits(&ak), "A_c of state {k} of {n}");
         assert_eq!(bits(&b[k]), bits(&bk), "B_c of state {k} of {n}");
     }
+    // The same states scattered: inputs and outputs in reverse order of storage.
+    let mut f2 = vec![SVector::<f64, NX>::from_element(f64::NAN); n];
+    let mut a2 = vec![SMatrix::<f64, NX, NX>::from_element(f64::NAN); n];
+    let mut b2 = vec![SMatrix::<f64, NX, NU>::from_element(f64::NAN); n];
+    let (xr, ur): (Vec<_>, Vec<_>) = x.iter().zip(&u).rev().unzip();
+    let mut fr: Vec<_> = f2.iter_mut().rev().collect();
+    let mut ar: Vec<_> = a2.iter_mut().rev().collect();
+    let mut br: Vec<_> = b2.iter_mut().rev().collect();
+    model.f_jac_lanes(&xr, &ur, &mut fr, &mut ar, &mut br);
+    for k in 0..n {
+        assert_eq!(bits(&f2[k]), bits(&f[k]), "lanes: f of state {k} of {n}");
+        assert_eq!(bits(&a2[k]), bits(&a[k]), "lanes: A_c of state {k} of {n}");
+        assert_eq!(bits(&b2[k]), bits(&b[k]), "lanes: B_c of state {k} of {n}");
+    }
+}
+
+#[test]
+fn lockstep_implicit_euler_steps_of_hyq_are_the_one_state_steps_bit_for_bit() {
+    let settings = IntegratorSettings {
+        scheme: Scheme::LinearImplicitEuler,
+        substeps: 1,
+        dt: 0.004,
+        sensitivity: Sensitivity::BackwardEulerApprox,
+    };
+    let d = Integrated::new(hyq::HyqModel, settings).unwrap();
+    assert!(d.step_yields_sensitivities());
+    let trunk = Some((5, 0.6));
+    let mut finite_lanes = 0;
+    for n in [1, 3, 4, 6] {
+        let (mut x, u): (Vec<_>, Vec<_>) = (0..n).map(|k| point::<36, 12>(k, trunk)).unzip();
+        // A lane that is not finite gives NaN there and leaves the others alone.
+        if n == 6 {
+            x[2][7] = f64::NAN;
+        }
+        let stages: Vec<usize> = (0..n).map(|k| 10 + 3 * k).collect();
+        let mut a = vec![SMatrix::<f64, 36, 36>::zeros(); n];
+        let mut g = vec![SMatrix::<f64, 36, 12>::zeros(); n];
+        let mut out = vec![(SVector::<f64, 36>::zeros(), false); n];
+        let (xr, ur): (Vec<_>, Vec<_>) = x.iter().zip(&u).unzip();
+        let mut ar: Vec<_> = a.iter_mut().collect();
+        let mut gr: Vec<_> = g.iter_mut().collect();
+        d.step_factored_lanes(&stages, &xr, &ur, &mut ar, &mut gr, &mut out);
+        for k in 0..n {
+            let (mut ak, mut gk) = (SMatrix::zeros(), SMatrix::zeros());
+            let (next, t) = d.step_factored(stages[k], &x[k], &u[k], &mut ak, &mut gk);
+            assert!(out[k].1 && t, "lane {k} of {n}: G, not B");
+            assert_eq!(bits(&out[k].0), bits(&next), "x+ of lane {k} of {n}");
+            assert_eq!(bits(&a[k]), bits(&ak), "A of lane {k} of {n}");
+            assert_eq!(bits(&g[k]), bits(&gk), "G of lane {k} of {n}");
+            let finite = next.iter().all(|v| v.is_finite());
+            assert!(!(n == 6 && k == 2 && finite), "the NaN lane's step");
+            finite_lanes += finite as usize;
+        }
+    }
+    assert!(finite_lanes >= 8, "{finite_lanes} lanes with a finite step");
 }
 
 #[test]
