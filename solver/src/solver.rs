@@ -11,7 +11,10 @@
 //! ([`Settings::overlap_backward`]). Dynamics whose steps yield the sensitivities (one linearly
 //! implicit Euler step per interval) leave only the cost models to linearise; with full steps on
 //! more than one thread the trial's rollouts then also build the next iteration's cost models and
-//! Riccati sweep, which chases them from the last interval.
+//! Riccati sweep, which chases them from the last interval. With such dynamics every rollout
+//! steps up to four intervals side by side, stage j of each in one
+//! [`DiscreteDynamics::step_factored_lanes`], which a generated model serves with its block code
+//! ([`crate::ContinuousModel::f_jac_lanes`]).
 //!
 //! Determinism: parallel work only ever writes per-stage or per-interval slots; every reduction (cost, defect
 //! sum, merit, norms) is a sequential sum in stage order, so a solve is bit-for-bit identical for every
@@ -883,7 +886,9 @@ fn total_cost<C: Cost<NX, NU>, const NX: usize, const NU: usize>(
 }
 
 /// Rolls out the shooting intervals `intervals` (a range of interval indices; all of them in
-/// Algorithm 1) from their start states, one parallel task per interval.
+/// Algorithm 1) from their start states, one parallel task per interval; or, when the steps yield
+/// the sensitivities and `sens` has the intervals' slots, one task per group of up to [`LANES`]
+/// intervals rolled out in lockstep ([`roll_out_lanes`]: bit for bit the same results).
 ///
 /// On entry `x[i]`, `u[i]` hold the start of each interval and `u` the open-loop controls; with a closed-loop
 /// `policy` the controls after an interval's first stage are overwritten by the policy. States after the
@@ -909,6 +914,17 @@ pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: us
     let (i0, i1) = (intervals.start, intervals.end.min(p.intervals()));
     if i0 >= i1 {
         return None;
+    }
+    let mut sens = sens;
+    if dynamics.step_yields_sensitivities() {
+        let slots = sens.as_mut();
+        if let Some(v) = slots.filter(|v| v[i0..i1].iter().all(Option::is_some)) {
+            let blown = rollout_lockstep(pool, p, dynamics, policy, x, u, d, v, i0..i1);
+            if blown.is_none() {
+                close_intervals(p, x, d, i0..i1);
+            }
+            return blown;
+        }
     }
     // Each task takes its interval's slots (by its first stage) out of one lock.
     let slots = std::sync::Mutex::new(sens.map(|v| {
@@ -945,6 +961,52 @@ pub(crate) fn rollout<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: us
     None
 }
 
+/// [`rollout`]'s intervals `intervals` (each with its slots in `slots`, one entry per interval of
+/// `p`) in lockstep, [`LANES`] side by side per task ([`lane_groups`]); the first failing stage.
+#[allow(clippy::too_many_arguments)]
+fn rollout_lockstep<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
+    pool: Option<&rayon::ThreadPool>,
+    p: &Partition,
+    dynamics: &D,
+    policy: Option<&Policy<'_, NX, NU>>,
+    x: &mut [SVector<f64, NX>],
+    u: &mut [SVector<f64, NU>],
+    d: &mut [SVector<f64, NX>],
+    slots: &mut [Option<SensSlots<'_, NX, NU>>],
+    intervals: std::ops::Range<usize>,
+) -> Option<usize> {
+    let n = p.stages();
+    let lanes = interval_slices(p, &mut x[..n])
+        .zip(interval_slices(p, u))
+        .zip(interval_slices(p, d))
+        .zip(slots.iter_mut())
+        .enumerate()
+        .skip(intervals.start)
+        .take(intervals.len())
+        .filter_map(|(i, (((x, u), d), k))| {
+            let (sens, s) = (k.as_mut()?, p.start(i));
+            Some(Lane {
+                x,
+                u,
+                d,
+                sens,
+                s,
+                blown: None,
+            })
+        });
+    // Rayon's threads each start at the front of their half and the last tasks to go are at the
+    // back: there the single intervals.
+    let mut groups = lane_groups(lanes, intervals.len(), pool.is_some(), false);
+    let run = |g: &mut [Option<Lane<'_, '_, NX, NU>>; LANES]| {
+        roll_out_lanes(dynamics, policy, g);
+        g.iter().flatten().filter_map(|l| l.blown).min()
+    };
+    match pool {
+        Some(pool) => pool.install(|| groups.par_iter_mut().filter_map(run).min()),
+        None => groups.iter_mut().filter_map(run).min(),
+    }
+}
+
 /// After the rollout of `intervals`, sequentially: the defects at their ends against the next
 /// interval's start, and x_N from the last interval.
 fn close_intervals<const NX: usize>(
@@ -978,8 +1040,7 @@ fn roll_out_interval<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usi
     mut sens: Option<&mut SensSlots<'_, NX, NU>>,
     s: usize,
 ) -> Option<usize> {
-    let len = xs.len();
-    for j in 0..len {
+    for j in 0..xs.len() {
         if !all_finite(&xs[j]) || !all_finite(&us[j]) {
             return Some(s + j);
         }
@@ -992,25 +1053,174 @@ fn roll_out_interval<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usi
             }
             None => dynamics.step(s + j, &xs[j], &us[j]),
         };
-        if j + 1 < len {
-            xs[j + 1] = next;
-            ds[j].fill(0.0);
-            if let Some(pl) = policy {
-                let g = s + j + 1;
-                // The gain read in place (`pl.gain[g] * e` would copy it first).
-                let mut u = pl.u_ref[g] + pl.ff[g] * pl.alpha;
-                let e = next - pl.x_ref[g];
-                crate::kernels::mul_vec(&pl.gain[g], &e, &mut u, crate::kernels::Accum::Add);
-                us[j + 1] = u;
-            }
-        } else {
-            if !all_finite(&next) {
-                return Some(s + j + 1);
-            }
-            ds[j] = next;
+        if let Some(stage) = after_step(policy, xs, us, ds, s, j, next) {
+            return Some(stage);
         }
     }
     None
+}
+
+/// What follows the step of stage j of an interval (its slices `xs`, `us`, `ds`, `s` its first
+/// stage) to `next`, as [`rollout`] describes: the next state and, closed loop, control, or at
+/// the interval's last stage its end state in `ds`; the stage of an end state that is not finite.
+fn after_step<const NX: usize, const NU: usize>(
+    policy: Option<&Policy<'_, NX, NU>>,
+    xs: &mut [SVector<f64, NX>],
+    us: &mut [SVector<f64, NU>],
+    ds: &mut [SVector<f64, NX>],
+    s: usize,
+    j: usize,
+    next: SVector<f64, NX>,
+) -> Option<usize> {
+    if j + 1 < xs.len() {
+        xs[j + 1] = next;
+        ds[j].fill(0.0);
+        if let Some(pl) = policy {
+            let g = s + j + 1;
+            // The gain read in place (`pl.gain[g] * e` would copy it first).
+            let mut u = pl.u_ref[g] + pl.ff[g] * pl.alpha;
+            let e = next - pl.x_ref[g];
+            crate::kernels::mul_vec(&pl.gain[g], &e, &mut u, crate::kernels::Accum::Add);
+            us[j + 1] = u;
+        }
+    } else {
+        if !all_finite(&next) {
+            return Some(s + j + 1);
+        }
+        ds[j] = next;
+    }
+    None
+}
+
+/// Shooting intervals that one task of a lockstep rollout steps side by side, stage j of each in
+/// one [`DiscreteDynamics::step_factored_lanes`] (a generated model then runs each piece of its
+/// straight-line f_jac for all of them before the next: HyQ's costs 4.5 us per state in blocks of
+/// four against 6.5-6.9 us one at a time).
+const LANES: usize = 4;
+
+/// One shooting interval as a lane of a lockstep rollout: its slices of (x, u, d) and its
+/// sensitivity slots, `s` its first stage; `blown` what [`roll_out_interval`] would return, once
+/// known.
+struct Lane<'l, 's, const NX: usize, const NU: usize> {
+    x: &'l mut [SVector<f64, NX>],
+    u: &'l mut [SVector<f64, NU>],
+    d: &'l mut [SVector<f64, NX>],
+    sens: &'l mut SensSlots<'s, NX, NU>,
+    s: usize,
+    blown: Option<usize>,
+}
+
+/// Rolls out the intervals of `lanes` side by side: stage j of every lane whose interval has one
+/// and has not failed in one [`DiscreteDynamics::step_factored_lanes`] (intervals may differ in
+/// length; a lane that has ended or failed drops out). Each lane does the arithmetic of
+/// [`roll_out_interval`] with its sensitivity slots, in the same order, and leaves in `blown` what
+/// that returns: the same iterate, sensitivities and first failing stage, bit for bit.
+fn roll_out_lanes<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
+    dynamics: &D,
+    policy: Option<&Policy<'_, NX, NU>>,
+    lanes: &mut [Option<Lane<'_, '_, NX, NU>>; LANES],
+) {
+    let len = lanes.iter().flatten().map(|l| l.x.len()).max().unwrap_or(0);
+    for j in 0..len {
+        // The lanes that step stage j: in their interval, and finite so far.
+        let mut live = [false; LANES];
+        for (live, lane) in live.iter_mut().zip(lanes.iter_mut()) {
+            if let Some(l) = lane.as_mut().filter(|l| j < l.x.len() && l.blown.is_none()) {
+                if !all_finite(&l.x[j]) || !all_finite(&l.u[j]) {
+                    l.blown = Some(l.s + j);
+                } else {
+                    *live = true;
+                }
+            }
+        }
+        let (mut n, mut x, mut u) = ([0; LANES], [None; LANES], [None; LANES]);
+        let (mut a, mut b): ([Option<_>; LANES], [Option<_>; LANES]) = Default::default();
+        let mut k = 0;
+        for l in lanes
+            .iter_mut()
+            .zip(live)
+            .filter_map(|(l, live)| l.as_mut().filter(|_| live))
+        {
+            (n[k], x[k], u[k]) = (l.s + j, Some(&l.x[j]), Some(&l.u[j]));
+            (a[k], b[k]) = (Some(&mut l.sens.a[j]), Some(&mut l.sens.b[j]));
+            k += 1;
+        }
+        let mut out = [(SVector::zeros(), false); LANES];
+        let out_k = &mut out[..k];
+        somes(x, |x| {
+            somes(u, |u| {
+                somes(a, |a| {
+                    somes(b, |b| {
+                        dynamics.step_factored_lanes(&n[..k], x, u, a, b, out_k)
+                    })
+                })
+            })
+        });
+        let stepped = lanes
+            .iter_mut()
+            .zip(live)
+            .filter_map(|(l, live)| l.as_mut().filter(|_| live));
+        for (l, &(next, t)) in stepped.zip(&out) {
+            l.sens.t[j] = t;
+            l.blown = after_step(policy, l.x, l.u, l.d, l.s, j, next);
+        }
+    }
+}
+
+/// Calls `f` with the values of `v`, whose `Some`s come first, as one slice: a slice of up to
+/// [`LANES`] references of a length known at run time, without allocating.
+fn somes<T, R>(v: [Option<T>; LANES], f: impl FnOnce(&mut [T]) -> R) -> R {
+    match v {
+        [Some(a), Some(b), Some(c), Some(d)] => f(&mut [a, b, c, d]),
+        [Some(a), Some(b), Some(c), None] => f(&mut [a, b, c]),
+        [Some(a), Some(b), None, None] => f(&mut [a, b]),
+        [Some(a), None, None, None] => f(&mut [a]),
+        [None, None, None, None] => f(&mut []),
+        _ => unreachable!("the Somes come first"),
+    }
+}
+
+/// The `count` consecutive items of `items` (shooting intervals, first first) in the tasks of a
+/// lockstep rollout, first task first: groups of [`LANES`] intervals, and `count % LANES` single
+/// ones, first (`singles_first`) or last. With more than one thread (`pooled`), one more group
+/// is rolled out as single intervals, placed where the tasks are taken last (callers pass
+/// `singles_first` when their threads take tasks from the back).
+///
+/// Why, on this project's 2-core machine (HyQ, N = 125, M = 25 intervals of 5 stages, implicit
+/// Euler, full steps, alternated runs of the same binary at 03:45-03:48 UTC, median of 10 runs'
+/// minima): 4.5 us per state in blocks of four against 6.5-6.9 us one at a time make a group of
+/// four about 0.19 ms of rollout against 0.056 ms for a single interval, and a trial that prepares
+/// the next iteration ends with the sweep of whatever was rolled out last. All single intervals
+/// (the one-by-one rollouts): 1.40 ms; one single, then six groups: 1.35 ms; five singles at the
+/// end of the sweeping thread's way (what this does): 1.29 ms (nine singles 1.29, five there and
+/// four at the other end 1.29, four singles where the sweep starts 1.32). On one thread only the
+/// work counts and every group is kept: 2.08 ms, against 2.15 ms with five singles and 2.31 ms
+/// one by one.
+fn lane_groups<T>(
+    items: impl Iterator<Item = T>,
+    count: usize,
+    pooled: bool,
+    singles_first: bool,
+) -> Vec<[Option<T>; LANES]> {
+    let groups = count / LANES;
+    let broken = (pooled && groups > 0) as usize;
+    let singles = count % LANES + broken * LANES;
+    let sizes = (0..singles)
+        .map(|_| 1)
+        .chain((0..groups - broken).map(|_| LANES));
+    let sizes: Vec<usize> = match singles_first {
+        true => sizes.collect(),
+        false => sizes.rev().collect(),
+    };
+    let mut items = items;
+    sizes
+        .into_iter()
+        .map(|k| {
+            let mut g: [Option<T>; LANES] = Default::default();
+            g[..k].iter_mut().for_each(|slot| *slot = items.next());
+            g
+        })
+        .collect()
 }
 
 /// One shooting interval of a trial step: its slices of the trial iterate and of the per-stage
@@ -1058,7 +1268,8 @@ struct TrialOutcome {
 }
 
 /// The rollout of the trial iterate (x + alpha dx, u + alpha du) of every shooting interval, with
-/// its stage costs, one task per interval; with `sweep`, the forward sweep first (eqs. 14-15), and,
+/// its stage costs, one task per interval (when the steps yield the sensitivities, per group of up
+/// to [`LANES`] intervals in lockstep, see [`lane_groups`]); with `sweep`, the forward sweep first (eqs. 14-15), and,
 /// in the pool, overlapped with the rollouts: this thread sweeps while the others roll out each
 /// interval as soon as the sweep has passed it (an interval needs only its own stages' dx, du), and
 /// then joins them. On this project's 2-core machine the serial sweep on its own (0.11-0.18 ms at
@@ -1171,6 +1382,20 @@ where
         )
         .collect();
     let preparing = next_lq.is_some();
+    // The rollouts' tasks: with steps that yield the sensitivities, up to LANES intervals each,
+    // rolled out in lockstep (see `lane_groups` for the grouping); otherwise one interval each.
+    let lockstep = dynamics.step_yields_sensitivities() && tasks.iter().all(|t| t.sens.is_some());
+    let groups: Vec<TrialGroup<'_, NX, NU>> = match lockstep {
+        // The threads take tasks from the back when preparing, from the front otherwise.
+        true => lane_groups(tasks.into_iter(), m, pool.is_some(), preparing),
+        false => (tasks.into_iter())
+            .map(|t| {
+                let mut g: TrialGroup<'_, NX, NU> = Default::default();
+                g[0] = Some(t);
+                g
+            })
+            .collect(),
+    };
     // The intervals handed to the next iteration's sweep.
     let rolled: Vec<std::sync::OnceLock<Rolled<'_, NX, NU>>> =
         (0..m).map(|_| std::sync::OnceLock::new()).collect();
@@ -1220,7 +1445,9 @@ where
         }
         std::hint::spin_loop();
     };
-    let run = interval_task(|t, (dxs, dus)| {
+    // The interval's trial start and controls, and with `stats` its terms of the slope and of
+    // lambda_max, before its rollout.
+    let start = |t: &mut TrialInterval<'_, NX, NU>, (dxs, dus): SweptInterval<'_, NX, NU>| {
         let s = t.start;
         let mut lambda_max = 0.0_f64;
         if stats {
@@ -1238,8 +1465,12 @@ where
                 *ut = u[s + j] + dus[j] * alpha;
             }
         }
-        let mut sens = t.sens;
-        let blown = roll_out_interval(dynamics, policy, t.x, t.u, t.d, sens.as_mut(), s);
+        lambda_max
+    };
+    // After the interval's rollout (`blown` its first failing stage): its stage costs and, when
+    // preparing, what the next iteration's sweep reads.
+    let finish = finish_task(|t, blown| {
+        let s = t.start;
         if blown.is_none() {
             for (j, c) in t.cost.iter_mut().enumerate() {
                 *c = cost.stage(s + j, &t.x[j], &t.u[j]);
@@ -1263,8 +1494,8 @@ where
                 }
             }
             // (Dynamics that yield sensitivities always have their slots.)
-            failed |= sens.is_none();
-            let (a, b, tb): (&[_], &[_], &[_]) = match sens {
+            failed |= t.sens.is_none();
+            let (a, b, tb): (&[_], &[_], &[_]) = match t.sens {
                 Some(k) if !failed => (k.a, k.b, k.t),
                 _ => (&[], &[], &[]),
             };
@@ -1293,7 +1524,42 @@ where
             // Only this task sets its interval's slot.
             let _ = rolled[t.index].set(done);
         }
-        (blown, lambda_max)
+    });
+    // One task: its intervals' starts, their rollouts (side by side with `lockstep`), and what
+    // follows, last interval first (the next iteration's sweep takes them in that order).
+    let run = group_task(|mut g, slices| {
+        let mut lambda_max = 0.0_f64;
+        for (t, slice) in g.iter_mut().flatten().zip(slices.into_iter().flatten()) {
+            lambda_max = lambda_max.max(start(t, slice));
+        }
+        let blown: [Option<usize>; LANES] = if lockstep {
+            let mut lanes = g.each_mut().map(|t| {
+                let t = t.as_mut()?;
+                let (x, u, d, s) = (&mut *t.x, &mut *t.u, &mut *t.d, t.start);
+                let sens = t.sens.as_mut()?;
+                Some(Lane {
+                    x,
+                    u,
+                    d,
+                    sens,
+                    s,
+                    blown: None,
+                })
+            });
+            roll_out_lanes(dynamics, policy, &mut lanes);
+            lanes.map(|l| l.and_then(|l| l.blown))
+        } else {
+            g.each_mut().map(|t| {
+                let t = t.as_mut()?;
+                roll_out_interval(dynamics, policy, t.x, t.u, t.d, t.sens.as_mut(), t.start)
+            })
+        };
+        for (t, blown) in g.into_iter().zip(blown).rev() {
+            if let Some(t) = t {
+                finish(t, blown);
+            }
+        }
+        (blown.into_iter().flatten().min(), lambda_max)
     });
     let merge = |(b1, l1): (Option<usize>, f64), (b2, l2): (Option<usize>, f64)| {
         let blown = match (b1, b2) {
@@ -1303,11 +1569,32 @@ where
         (blown, l1.max(l2))
     };
 
-    let queue = std::sync::Mutex::new(std::collections::VecDeque::from(tasks));
+    let queue = std::sync::Mutex::new(std::collections::VecDeque::from(groups));
     let found = std::sync::Mutex::new((None, 0.0));
     // Threads that have left `work` (also by a panic).
     let left = AtomicUsize::new(0);
-    // Claims intervals in order (preparing the next iteration, whose sweep starts from the last
+    // The sweep's output for each interval of a task, once the sweep has passed them all (None:
+    // it panicked before).
+    let wait_swept = |g: &TrialGroup<'_, NX, NU>| {
+        let mut slices: GroupSlices<'_, NX, NU> = [None; LANES];
+        for (slice, t) in slices.iter_mut().zip(g) {
+            let Some(t) = t else { continue };
+            *slice = Some(loop {
+                // The flag first: it is set after the sweep's last publication, so once it reads
+                // set, a slot still empty means the sweep panicked before this interval.
+                let ended = sweep_ended.load(Ordering::Acquire);
+                if let Some(slice) = swept[t.index].get() {
+                    break *slice;
+                }
+                if ended {
+                    return None;
+                }
+                std::hint::spin_loop();
+            });
+        }
+        Some(slices)
+    };
+    // Claims tasks in order (preparing the next iteration, whose sweep starts from the last
     // interval, last first), waits (spinning) until the sweep has passed each one, rolls it out.
     let work = || {
         let _left = Count(&left);
@@ -1316,22 +1603,13 @@ where
                 true => locked(&queue).pop_back(),
                 false => locked(&queue).pop_front(),
             };
-            let Some(t) = next else {
+            let Some(g) = next else {
                 return;
             };
-            let slice = loop {
-                // The flag first: it is set after the sweep's last publication, so once it reads set,
-                // a slot still empty means the sweep panicked before this interval.
-                let ended = sweep_ended.load(Ordering::Acquire);
-                if let Some(slice) = swept[t.index].get() {
-                    break *slice;
-                }
-                if ended {
-                    return;
-                }
-                std::hint::spin_loop();
+            let Some(slices) = wait_swept(&g) else {
+                return;
             };
-            let r = run(t, slice);
+            let r = run(g, slices);
             let mut f = locked(&found);
             *f = merge(*f, r);
         }
@@ -1362,16 +1640,19 @@ where
             let (mut lin_error, mut sweep_error, mut stop) = (None, None, false);
             let mut i = m;
             // This thread's time per interval rolled out and per interval swept so far (a guess
-            // before the first): it rolls out an interval only while the rollouts left would take
-            // the other threads longer than its sweep (or the sweep needs that interval next), so
-            // that the serial sweep keeps pace and ends right after the last rollout. On two
-            // threads, taking one whenever its next interval was not ready made it roll out half
-            // of them and sweep the rest at the end: 1.9 against 1.4-1.6 ms at HyQ's N = 125.
+            // before the first): it rolls out a task only while the rollouts left (the intervals
+            // of the tasks left) would take the other threads longer than its sweep (or the sweep
+            // needs the task's last interval next), so that the serial sweep keeps pace and ends
+            // right after the last rollout. On two threads, taking one whenever its next interval
+            // was not ready made it roll out half of them and sweep the rest at the end: 1.9
+            // against 1.4-1.6 ms at HyQ's N = 125. Lockstep tasks of four intervals keep the rule
+            // per interval; the small tasks the sweep ends with are `lane_groups`' concern.
             let (mut rolled_ms, mut swept_ms, mut own) = (0.0, 0.0, 0);
             let claim = |i: usize, roll: f64, sweep: f64| {
                 let mut q = locked(&queue);
-                let needed = q.back().is_some_and(|t| t.index + 1 == i);
-                if needed || q.len() as f64 * roll > i as f64 * sweep {
+                let needed = q.back().is_some_and(|g| group_last(g) + 1 == i);
+                let left: usize = q.iter().map(|g| g.iter().flatten().count()).sum();
+                if needed || left as f64 * roll > i as f64 * sweep {
                     q.pop_back()
                 } else {
                     None
@@ -1411,7 +1692,7 @@ where
                     }
                     i -= 1;
                     swept_ms += ms(started);
-                } else if let Some(t) = claim(
+                } else if let Some(g) = claim(
                     i,
                     if own > 0 { rolled_ms / own as f64 } else { 2.0 },
                     if i < m {
@@ -1420,14 +1701,14 @@ where
                         1.0
                     },
                 ) {
-                    // The forward sweep has passed every interval.
-                    if let Some(slice) = swept[t.index].get() {
-                        let r = run(t, *slice);
+                    own += g.iter().flatten().count();
+                    // The forward sweep has passed every interval (None: it panicked).
+                    if let Some(slices) = wait_swept(&g) {
+                        let r = run(g, slices);
                         let mut f = locked(&found);
                         *f = merge(*f, r);
                     }
                     rolled_ms += ms(started);
-                    own += 1;
                 } else if left.load(Ordering::Acquire) == workers && rolled[i - 1].get().is_none() {
                     // A thread stopped without handing its interval over: it panicked, and the
                     // scope re-raises the panic.
@@ -1477,11 +1758,30 @@ where
     }
 }
 
-/// Gives a trial's interval task its signature, the lifetime of its slices one with that of what
-/// it hands over.
-fn interval_task<'r, const NX: usize, const NU: usize, F>(f: F) -> F
+/// The shooting intervals of one task of a trial, consecutive, first first.
+type TrialGroup<'a, const NX: usize, const NU: usize> = [Option<TrialInterval<'a, NX, NU>>; LANES];
+
+/// The forward sweep's output for each interval of a [`TrialGroup`].
+type GroupSlices<'a, const NX: usize, const NU: usize> = [Option<SweptInterval<'a, NX, NU>>; LANES];
+
+/// The last interval of a task.
+fn group_last<const NX: usize, const NU: usize>(g: &TrialGroup<'_, NX, NU>) -> usize {
+    g.iter().flatten().map(|t| t.index).max().unwrap_or(0)
+}
+
+/// Gives what follows a trial interval's rollout its signature (see [`group_task`]).
+fn finish_task<'r, const NX: usize, const NU: usize, F>(f: F) -> F
 where
-    F: Fn(TrialInterval<'r, NX, NU>, SweptInterval<'r, NX, NU>) -> (Option<usize>, f64),
+    F: Fn(TrialInterval<'r, NX, NU>, Option<usize>),
+{
+    f
+}
+
+/// Gives a trial's task its signature, the lifetime of its slices one with that of what it hands
+/// over.
+fn group_task<'r, const NX: usize, const NU: usize, F>(f: F) -> F
+where
+    F: Fn(TrialGroup<'r, NX, NU>, GroupSlices<'r, NX, NU>) -> (Option<usize>, f64),
 {
     f
 }
@@ -2633,13 +2933,234 @@ mod tests {
             assert_ne!(n, self.panic_at.load(order), "the test's panic");
             self.inner.step_factored(n, x, u, a, b)
         }
+        fn step_factored_lanes(
+            &self,
+            n: &[usize],
+            x: &[&SVector<f64, 2>],
+            u: &[&SVector<f64, 1>],
+            a: &mut [&mut SMatrix<f64, 2, 2>],
+            b: &mut [&mut SMatrix<f64, 2, 1>],
+            out: &mut [(SVector<f64, 2>, bool)],
+        ) {
+            let order = std::sync::atomic::Ordering::Relaxed;
+            assert!(!n.contains(&self.panic_at.load(order)), "the test's panic");
+            self.inner.step_factored_lanes(n, x, u, a, b, out)
+        }
+    }
+
+    /// The pendulum in one linearly implicit Euler step per stage whose steps at the `poison`
+    /// stages end at NaN; with `lanes` off it hides that the steps yield the sensitivities, so
+    /// that a rollout with sensitivity slots takes them one interval per task, stage by stage.
+    struct Poisoned {
+        inner: Integrated<Pendulum>,
+        poison: Vec<usize>,
+        lanes: bool,
+    }
+
+    impl Poisoned {
+        fn poison(&self, n: usize, next: &mut SVector<f64, 2>) {
+            if self.poison.contains(&n) {
+                next[1] = f64::NAN;
+            }
+        }
+    }
+
+    impl DiscreteDynamics<2, 1> for Poisoned {
+        fn step(&self, n: usize, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> SVector<f64, 2> {
+            let mut next = self.inner.step(n, x, u);
+            self.poison(n, &mut next);
+            next
+        }
+        fn step_with_sensitivities(
+            &self,
+            n: usize,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            a: &mut SMatrix<f64, 2, 2>,
+            b: &mut SMatrix<f64, 2, 1>,
+        ) -> SVector<f64, 2> {
+            let mut next = self.inner.step_with_sensitivities(n, x, u, a, b);
+            self.poison(n, &mut next);
+            next
+        }
+        fn step_yields_sensitivities(&self) -> bool {
+            self.lanes
+        }
+        fn step_factored(
+            &self,
+            n: usize,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            a: &mut SMatrix<f64, 2, 2>,
+            b: &mut SMatrix<f64, 2, 1>,
+        ) -> (SVector<f64, 2>, bool) {
+            let (mut next, t) = self.inner.step_factored(n, x, u, a, b);
+            self.poison(n, &mut next);
+            (next, t)
+        }
+        fn step_factored_lanes(
+            &self,
+            n: &[usize],
+            x: &[&SVector<f64, 2>],
+            u: &[&SVector<f64, 1>],
+            a: &mut [&mut SMatrix<f64, 2, 2>],
+            b: &mut [&mut SMatrix<f64, 2, 1>],
+            out: &mut [(SVector<f64, 2>, bool)],
+        ) {
+            assert!(self.lanes && n.len() <= LANES);
+            self.inner.step_factored_lanes(n, x, u, a, b, out);
+            for (n, (next, _)) in n.iter().zip(out) {
+                self.poison(*n, next);
+            }
+        }
+    }
+
+    #[test]
+    fn lane_groups_keep_the_order_and_put_the_single_intervals_where_asked() {
+        for count in 0..=13 {
+            for (pooled, first) in [(false, true), (true, true), (true, false)] {
+                let groups = lane_groups(0..count, count, pooled, first);
+                let flat: Vec<usize> = groups.iter().flatten().flatten().copied().collect();
+                assert_eq!(flat, (0..count).collect::<Vec<_>>());
+                let sizes: Vec<usize> = groups.iter().map(|g| g.iter().flatten().count()).collect();
+                // Each task's intervals come first in it; singles, then groups of four, or the
+                // reverse.
+                assert!(groups
+                    .iter()
+                    .all(|g| g.iter().skip_while(|t| t.is_some()).all(Option::is_none)));
+                let singles = count % 4 + if pooled && count >= 4 { 4 } else { 0 };
+                let mut expected: Vec<usize> = std::iter::repeat_n(1, singles)
+                    .chain(std::iter::repeat_n(4, (count - singles) / 4))
+                    .collect();
+                if !first {
+                    expected.reverse();
+                }
+                assert_eq!(sizes, expected, "{count} {pooled} {first}");
+            }
+        }
+    }
+
+    #[test]
+    fn lockstep_rollouts_are_the_one_by_one_rollouts_bit_for_bit() {
+        let dt = 0.05;
+        let settings = IntegratorSettings {
+            scheme: crate::integrator::Scheme::LinearImplicitEuler,
+            substeps: 1,
+            dt,
+            sensitivity: crate::integrator::Sensitivity::BackwardEulerApprox,
+        };
+        let mut failures = 0;
+        // Intervals of one length (5 x 4; 23 x 1), of two (23 = 3 x 4 + 2 x 5 + ..., 40 = 6 x 5 +
+        // 1 x 10 ...), fewer than one group (3), a single interval.
+        let cases = [
+            (20, 5),
+            (23, 23),
+            (23, 5),
+            (23, 9),
+            (40, 7),
+            (16, 3),
+            (6, 1),
+        ];
+        for (stages, intervals) in cases {
+            let p = Partition::new(stages, intervals).unwrap();
+            let m = p.intervals();
+            let x_ref: Vec<SVector<f64, 2>> = (0..=stages)
+                .map(|k| SVector::from([0.1 + 0.1 * k as f64, 0.5 - 0.03 * k as f64]))
+                .collect();
+            let u_ref: Vec<_> = (0..stages)
+                .map(|k| SVector::from([0.3 * (k as f64).sin()]))
+                .collect();
+            let ff: Vec<_> = (0..stages)
+                .map(|k| SVector::from([0.01 * k as f64]))
+                .collect();
+            let gain: Vec<_> = (0..stages)
+                .map(|k| SMatrix::<f64, 1, 2>::new(-0.5 - 0.01 * k as f64, -0.2))
+                .collect();
+            let policy = Policy {
+                x_ref: &x_ref,
+                u_ref: &u_ref,
+                ff: &ff,
+                alpha: 0.5,
+                gain: &gain,
+            };
+            // No failure, one (also at an interval's last stage), two (the lower one reported).
+            let last = p.start(1.min(m)) - 1;
+            let poisons = [vec![], vec![stages / 2], vec![last], vec![stages - 2, 1]];
+            let mut runs = vec![];
+            for threads in [1, 2] {
+                for closed in [false, true] {
+                    for poison in &poisons {
+                        for range in [0..m, 1..m, m / 2..m] {
+                            runs.push((threads, closed, poison.clone(), range));
+                        }
+                    }
+                }
+            }
+            for (threads, closed, poison, range) in runs {
+                let pool = build_pool(threads).unwrap();
+                let run = |lanes: bool| {
+                    let d = Poisoned {
+                        inner: Integrated::new(Pendulum, settings).unwrap(),
+                        poison: poison.clone(),
+                        lanes,
+                    };
+                    let (mut x, mut u) = (x_ref.clone(), u_ref.clone());
+                    let mut dd = vec![SVector::from_element(7.0); stages];
+                    let mut a = vec![SMatrix::from_element(7.0); stages];
+                    let mut b = vec![SMatrix::from_element(7.0); stages];
+                    let mut t = vec![false; stages];
+                    let slots = sens_slots(&p, &mut a, &mut b, &mut t);
+                    let policy = closed.then_some(&policy);
+                    let blown = rollout(
+                        pool.as_ref(),
+                        &p,
+                        &d,
+                        policy,
+                        &mut x,
+                        &mut u,
+                        &mut dd,
+                        Some(slots),
+                        range.clone(),
+                    );
+                    let mut v: Vec<u64> = x
+                        .iter()
+                        .flat_map(|x| x.iter().map(|e| e.to_bits()))
+                        .collect();
+                    v.extend(u.iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
+                    v.extend(dd.iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
+                    v.extend(a.iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
+                    v.extend(b.iter().flat_map(|x| x.iter().map(|e| e.to_bits())));
+                    v.extend(t.iter().map(|&t| t as u64));
+                    (blown, v)
+                };
+                let what = format!(
+                    "N {stages}, M {intervals}, {threads} thread(s), closed {closed}, poisoned at \
+                     {poison:?}, intervals {range:?}"
+                );
+                let (lockstep, one_by_one) = (run(true), run(false));
+                assert_eq!(lockstep.0, one_by_one.0, "{what}: first failing stage");
+                assert!(
+                    lockstep.1 == one_by_one.1,
+                    "{what}: iterate and sensitivities"
+                );
+                let reached = poison.iter().filter(|&&n| n >= p.start(range.start));
+                let expected = reached.map(|n| n + 1).min();
+                assert_eq!(lockstep.0, expected, "{what}");
+                failures += lockstep.0.is_some() as usize;
+            }
+        }
+        assert!(failures > 50, "{failures} failing rollouts");
     }
 
     #[test]
     fn a_panic_in_a_rollout_that_prepares_the_next_iteration_reaches_the_caller() {
         // In the first interval, which the sweeping thread reaches last, and in the last one,
         // which it waits for first; in the iteration after a prepared one as well.
-        for (stage, iterations) in [(1, 1), (35, 1), (20, 2)] {
+        // One interval per task (3 intervals) and four in lockstep (9: a single one, two groups).
+        let runs = [(1, 1), (35, 1), (20, 2)]
+            .into_iter()
+            .flat_map(|r| [(r, Variant::ilqr_gnms(3)), (r, Variant::gnms_m(9))]);
+        for ((stage, iterations), variant) in runs {
             let (p, guess) = swing_up(37, vec![], vec![]);
             let problem = Problem {
                 dynamics: Implicit::new(0.05, true),
@@ -2649,6 +3170,7 @@ mod tests {
             };
             let settings = Settings {
                 line_search: LineSearch::FullStep,
+                variant,
                 ..settings(2, true)
             };
             let mut s = Solver::new(problem, settings).unwrap();
@@ -2658,7 +3180,7 @@ mod tests {
             }
             assert!(
                 iterate_panics(&mut s, |d| &d.panic_at, stage),
-                "stage {stage}"
+                "stage {stage}, {variant}"
             );
         }
     }
@@ -2675,6 +3197,19 @@ mod tests {
 
     #[test]
     fn sensitivities_kept_from_the_rollouts_give_the_relinearised_solve_bit_for_bit() {
+        // Intervals 5, 5, 6 (one task each), 1 and 2 (groups of four mixing the two, after a
+        // single one), 1 (GNMS: groups of four stages), and 4 (two groups).
+        for variant in [
+            Variant::ilqr_gnms(3),
+            Variant::gnms_m(9),
+            Variant::gnms(),
+            Variant::ilqr_gnms(4),
+        ] {
+            kept_against_relinearised(variant);
+        }
+    }
+
+    fn kept_against_relinearised(variant: Variant) {
         let (p, guess) = swing_up(16, vec![], vec![]);
         let run = |offer: bool, threads: usize, overlap: bool, line_search: LineSearch| {
             let problem = Problem {
@@ -2686,6 +3221,7 @@ mod tests {
             let settings = Settings {
                 line_search,
                 max_iterations: 6,
+                variant,
                 ..settings(threads, overlap)
             };
             let mut s = Solver::new(problem, settings).unwrap();
@@ -2719,7 +3255,8 @@ mod tests {
         for threads in [1, 2] {
             for overlap in [true, false] {
                 for line_search in [LineSearch::FullStep, LineSearch::default()] {
-                    let what = format!("threads {threads}, overlap {overlap}, {line_search:?}");
+                    let what =
+                        format!("{variant}, threads {threads}, overlap {overlap}, {line_search:?}");
                     let (kept, none) = run(true, threads, overlap, line_search);
                     let (relinearised, all) = run(false, threads, overlap, line_search);
                     assert_eq!(kept, relinearised, "{what}");
