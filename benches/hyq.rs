@@ -164,8 +164,8 @@ fn benches(c: &mut Criterion) {
             xdot
         })
     });
-    // Four states per iteration (divide by 4): the solver's blocks of stages, each emitted piece run
-    // for all four before the next.
+    // Four states per iteration (divide by 4): the solver's blocks of stages, in the lanes of the
+    // emitted lane instance.
     let (xs, us) = ([x; 4], [u; 4]);
     let (mut a4, mut b4) = ([SMatrix::zeros(); 4], [SMatrix::zeros(); 4]);
     let mut f4 = [SVector::zeros(); 4];

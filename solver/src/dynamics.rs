@@ -32,9 +32,8 @@ pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
 
     /// f, A_c and B_c at several states, input i's into `xdot[i]`, `a_c[i]`, `b_c[i]` (the five
     /// slices have one length): the solver linearises blocks of stages. By default [`Self::f_jac`]
-    /// one after the other; generated models run each piece of their straight-line code for a few
-    /// states before the next, which fetches its instructions once per block (the same values bit
-    /// for bit).
+    /// one after the other; generated models run each four states in the lanes of their emitted
+    /// lane instance, one state per lane of every value (the same values bit for bit).
     fn f_jac_block(
         &self,
         x: &[SVector<f64, NX>],
