@@ -1196,7 +1196,9 @@ fn somes<T, R>(v: [Option<T>; LANES], f: impl FnOnce(&mut [T]) -> R) -> R {
 /// end of the sweeping thread's way (what this does): 1.29 ms (nine singles 1.29, five there and
 /// four at the other end 1.29, four singles where the sweep starts 1.32). On one thread only the
 /// work counts and every group is kept: 2.08 ms, against 2.15 ms with five singles and 2.31 ms
-/// one by one.
+/// one by one. Again with the lane instance (04:25, three rounds of 2 s runs, minima): one group
+/// broken 1.144-1.166 ms, none 1.130-1.169, two 1.213-1.242, three 1.239-1.294, one at the
+/// other end 1.267-1.304: the same within the noise for none or one, so this stays.
 fn lane_groups<T>(
     items: impl Iterator<Item = T>,
     count: usize,
