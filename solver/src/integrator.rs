@@ -446,9 +446,6 @@ fn largest_abs<const L: usize>(v: &[f64]) -> f64 {
             *l = if x.abs() > *l { x.abs() } else { *l };
         }
     }
-    for (l, x) in lanes.iter_mut().zip(chunks.remainder()) {
-        *l = if x.abs() > *l { x.abs() } else { *l };
-    }
     let mut w = L / 2;
     while w > 0 {
         for l in 0..w {
@@ -460,7 +457,14 @@ fn largest_abs<const L: usize>(v: &[f64]) -> f64 {
         }
         w /= 2;
     }
-    lanes[0]
+    // The rest after the merge, into the one maximum (a maximum does not depend on the order):
+    // merged into the lanes first, it was a masked store that the merge's full load then waited
+    // for (store forwarding fails across a masked store), about a tenth of HyQ's elimination.
+    let mut best = lanes[0];
+    for x in chunks.remainder() {
+        best = if x.abs() > best { x.abs() } else { best };
+    }
+    best
 }
 
 /// Pivots per block of [`gauss_jordan_body`]. Four multiplier columns of a 36-state model fill 18 of
@@ -856,7 +860,8 @@ where
         let chunks = x.chunks(LOCKSTEP).zip(u.chunks(LOCKSTEP)).zip(outputs);
         for (((x, u), (a, b)), out) in chunks.zip(out.chunks_mut(LOCKSTEP)) {
             let k = x.len();
-            self.model.f_jac_scattered(x, u, &mut f.each_mut()[..k], a, b);
+            self.model
+                .f_jac_scattered(x, u, &mut f.each_mut()[..k], a, b);
             let lanes = a.iter_mut().zip(b.iter_mut()).zip(out).zip(f);
             for ((x, u), (((a, b), out), f)) in x.iter().zip(u).zip(lanes) {
                 *out = (implicit_euler_from(&self.model, x, u, h, a, b, f), true);
