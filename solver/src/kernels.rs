@@ -761,11 +761,29 @@ fn gemv_from<const M: usize, const N: usize, const FMA: bool>(
         *y = [0.0; M];
     }
     let sign = if accum == Accum::Sub { -1.0 } else { 1.0 };
-    for (col, xv) in a.iter().zip(x).skip(from) {
-        let xv = sign * *xv;
-        for i in 0..M {
-            y[i] = madd::<FMA>(col[i], xv, y[i]);
+    // Two chains of multiply-adds, over the even and the odd columns, added at the end: one chain
+    // is N dependent multiply-adds long (latency-bound at these sizes).
+    let mut odd = [0.0; M];
+    let mut cols = a.iter().zip(x).skip(from);
+    while let Some((c0, x0)) = cols.next() {
+        let x0 = sign * *x0;
+        match cols.next() {
+            Some((c1, x1)) => {
+                let x1 = sign * *x1;
+                for i in 0..M {
+                    y[i] = madd::<FMA>(c0[i], x0, y[i]);
+                    odd[i] = madd::<FMA>(c1[i], x1, odd[i]);
+                }
+            }
+            None => {
+                for i in 0..M {
+                    y[i] = madd::<FMA>(c0[i], x0, y[i]);
+                }
+            }
         }
+    }
+    for i in 0..M {
+        y[i] += odd[i];
     }
 }
 
