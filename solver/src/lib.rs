@@ -27,6 +27,6 @@ pub use nmpc::{
 };
 pub use solver::{
     contraction_rate, InitialGuess, Iterate, IterationOutcome, IterationRecord, LineSearch,
-    MeritWeight, PhaseTimes, Problem, Settings, SolveResult, Solver, Status,
+    MeritWeight, PhaseTimes, Problem, Settings, SolveResult, Solver, Span, SpanKind, Status,
 };
 pub use variant::{Intervals, ParseVariantError, Partition, Variant};

@@ -245,6 +245,69 @@ pub struct IterationRecord {
     pub time_ms: f64,
 }
 
+/// What a thread did in one [`Span`] of an iteration's timeline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum SpanKind {
+    /// The linear forward sweep (14)-(15) over the whole horizon.
+    Forward,
+    /// Rollouts of the shooting intervals `first..=last` (side by side when they are several),
+    /// with their stage costs and, when the trial prepares the next iteration, cost models.
+    Rollout,
+    /// The next iteration's Riccati sweep over the stages of interval `first` (= `last`).
+    Sweep,
+}
+
+/// One span of a trial step's timeline (see [`Solver::record_timeline`]): `kind` on `thread` (0:
+/// the thread that called [`Solver::iterate`], k > 0: the pool's thread k - 1) over the shooting
+/// intervals `first..=last`, from `start_us` to `end_us` after `iterate` was called. The gaps
+/// between a thread's spans are its waits.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Span {
+    pub thread: usize,
+    pub kind: SpanKind,
+    pub first: usize,
+    pub last: usize,
+    pub start_us: f64,
+    pub end_us: f64,
+}
+
+/// The spans of the iteration under way, when recording (a few dozen per iteration; a lock per
+/// span is nothing against their microseconds).
+struct Timeline {
+    epoch: Instant,
+    spans: std::sync::Mutex<Vec<Span>>,
+}
+
+impl Timeline {
+    /// Records `kind` over intervals `first..=last` from `start` (taken when recording) to now.
+    fn record(
+        tl: Option<&Timeline>,
+        kind: SpanKind,
+        first: usize,
+        last: usize,
+        start: Option<Instant>,
+    ) {
+        let (Some(tl), Some(start)) = (tl, start) else {
+            return;
+        };
+        let us = |t: Instant| t.saturating_duration_since(tl.epoch).as_secs_f64() * 1e6;
+        let span = Span {
+            thread: rayon::current_thread_index().map_or(0, |i| i + 1),
+            kind,
+            first,
+            last,
+            start_us: us(start),
+            end_us: us(Instant::now()),
+        };
+        locked(&tl.spans).push(span);
+    }
+
+    /// The start of a span: now when recording.
+    fn start(tl: Option<&Timeline>) -> Option<Instant> {
+        tl.map(|_| Instant::now())
+    }
+}
+
 /// A stored iterate: states, controls and defects after an iteration.
 #[derive(Debug, Clone)]
 pub struct Iterate<const NX: usize, const NU: usize> {
@@ -358,6 +421,8 @@ struct Workspace<const NX: usize, const NU: usize> {
     /// The next iteration, prepared inside a full-step trial (see [`Prepared`]); `None` where it
     /// cannot be.
     next: Option<Prepared<NX, NU>>,
+    /// The last iteration's trial steps, when recording.
+    timeline: Option<Timeline>,
 }
 
 /// The next iteration's cost models and Riccati solution at the trial iterate. With full steps the
@@ -539,6 +604,7 @@ where
                 && settings.overlap_backward
                 && settings.threads > 1)
                 .then(|| Prepared::new(n)),
+            timeline: None,
         };
         Ok(Self {
             problem,
@@ -624,6 +690,25 @@ where
             + bytes(&sol.value_grad)
             + bytes(&sol.dx)
             + bytes(&sol.du)
+    }
+
+    /// Turns recording of [`Self::timeline`] on or off. Diagnostics, not a setting of the solve:
+    /// the results are the same either way.
+    pub fn record_timeline(&mut self, on: bool) {
+        self.ws.timeline = on.then(|| Timeline {
+            epoch: Instant::now(),
+            spans: std::sync::Mutex::new(Vec::new()),
+        });
+    }
+
+    /// What each thread did in the trial steps of the last iteration (the forward sweep, the
+    /// rollout tasks and the prepared sweep over each interval), when recording is on: in a
+    /// prepared iteration that is all of it but the bookkeeping around. Empty otherwise.
+    pub fn timeline(&mut self) -> &[Span] {
+        match &mut self.ws.timeline {
+            Some(tl) => tl.spans.get_mut().unwrap_or_else(|e| e.into_inner()),
+            None => &[],
+        }
     }
 
     /// Runs Algorithm 1 from `guess` until a stopping test holds.
@@ -788,6 +873,13 @@ where
     pub fn iterate(&mut self) -> Result<IterationOutcome, SolverError> {
         let t_start = Instant::now();
         let st = self.state.ok_or(SolverError::NotInitialized)?;
+        if let Some(tl) = &mut self.ws.timeline {
+            tl.epoch = t_start;
+            tl.spans
+                .get_mut()
+                .unwrap_or_else(|e| e.into_inner())
+                .clear();
+        }
         let Self {
             problem,
             settings,
@@ -1314,8 +1406,10 @@ where
         sol,
         sens_trial,
         next,
+        timeline,
         ..
     } = ws;
+    let timeline = timeline.as_ref();
     // The next iteration (`prepare`: the number of this one) is prepared only by a first trial
     // in the pool, which also runs the forward sweep.
     let next = match (prepare, next, pool) {
@@ -1413,6 +1507,7 @@ where
         }
     }
     let forward = || {
+        let started = Timeline::start(timeline);
         // dx_0 = 0, as in `forward_sweep`.
         let mut dx_n = SVector::<f64, NX>::zeros();
         for (i, (dxs, dus)) in chunks.into_iter().enumerate() {
@@ -1425,6 +1520,7 @@ where
             // Only fails if already set, which nothing else does.
             let _ = swept[i].set(slice);
         }
+        Timeline::record(timeline, SpanKind::Forward, 0, m - 1, started);
         dx_n
     };
     // |lambda_i|_inf with lambda_i = s_i + S_i dx_i, S read in place (`S * dx` would copy it first).
@@ -1531,6 +1627,9 @@ where
     // One task: its intervals' starts, their rollouts (side by side with `lockstep`), and what
     // follows, last interval first (the next iteration's sweep takes them in that order).
     let run = group_task(|mut g, slices| {
+        let started = Timeline::start(timeline);
+        let first = g.iter().flatten().map(|t| t.index).min().unwrap_or(0);
+        let last = group_last(&g);
         let mut lambda_max = 0.0_f64;
         for (t, slice) in g.iter_mut().flatten().zip(slices.into_iter().flatten()) {
             lambda_max = lambda_max.max(start(t, slice));
@@ -1562,6 +1661,7 @@ where
                 finish(t, blown);
             }
         }
+        Timeline::record(timeline, SpanKind::Rollout, first, last, started);
         (blown.into_iter().flatten().min(), lambda_max)
     });
     let merge = |(b1, l1): (Option<usize>, f64), (b2, l2): (Option<usize>, f64)| {
@@ -1694,6 +1794,7 @@ where
                         }
                     }
                     i -= 1;
+                    Timeline::record(timeline, SpanKind::Sweep, i, i, Some(started));
                     swept_ms += ms(started);
                 } else if let Some(g) = claim(
                     i,
@@ -3271,6 +3372,60 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_prepared_iterations_timeline_covers_every_interval_and_changes_nothing() {
+        let (p, guess) = swing_up(16, vec![], vec![]);
+        let run = |record: bool| {
+            let problem = Problem {
+                dynamics: Implicit::new(0.05, true),
+                cost: p.cost.inner.clone(),
+                x0: p.x0,
+                stages: p.stages,
+            };
+            let settings = Settings {
+                line_search: LineSearch::FullStep,
+                variant: Variant::ilqr_gnms(8),
+                ..settings(2, true)
+            };
+            let mut s = Solver::new(problem, settings).unwrap();
+            s.record_timeline(record);
+            s.initialize(&guess).unwrap();
+            let mut prints = Vec::new();
+            let mut spans = Vec::new();
+            for _ in 0..3 {
+                match s.iterate().unwrap() {
+                    IterationOutcome::Continue(r) | IterationOutcome::Converged(r) => {
+                        prints.push(fingerprint(&r, &s));
+                    }
+                    IterationOutcome::Stopped(st) => panic!("stopped: {st:?}"),
+                }
+                spans = s.timeline().to_vec();
+            }
+            (prints, spans, s.partition().intervals())
+        };
+        let (plain, none, _) = run(false);
+        let (recorded, spans, m) = run(true);
+        assert!(none.is_empty());
+        assert_eq!(plain, recorded);
+        // The third iteration was prepared: one forward sweep, every interval rolled out once and
+        // swept once, last first, each span in order on its thread.
+        let count = |k: SpanKind| spans.iter().filter(|s| s.kind == k).count();
+        assert_eq!(count(SpanKind::Forward), 1);
+        let mut rolled = vec![0; m];
+        for s in spans.iter().filter(|s| s.kind == SpanKind::Rollout) {
+            (s.first..=s.last).for_each(|i| rolled[i] += 1);
+        }
+        assert_eq!(rolled, vec![1; m]);
+        let swept: Vec<usize> = (spans.iter().filter(|s| s.kind == SpanKind::Sweep))
+            .map(|s| s.first)
+            .collect();
+        assert_eq!(swept, (0..m).rev().collect::<Vec<_>>());
+        for s in &spans {
+            assert!(0.0 <= s.start_us && s.start_us <= s.end_us, "{s:?}");
+        }
+        assert!(spans.iter().all(|s| s.thread <= 2));
     }
 
     #[test]

@@ -72,6 +72,10 @@ pub struct BenchArgs {
     /// (`Settings::overlap_backward` off).
     #[arg(long)]
     pub sequential_phases: bool,
+    /// With `--repeat`: an SVG of what each solver thread did in the fastest and in the median
+    /// timed iteration (forward sweep, rollout tasks, the prepared sweep of each interval).
+    #[arg(long, value_name = "PATH")]
+    pub timeline: Option<std::path::PathBuf>,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -453,7 +457,14 @@ fn modes() -> Result<[Mode; 5], Box<dyn std::error::Error>> {
 /// iLQR diverges at 4 to 6, and the four algorithms together need 7 (Fig. 7's default).
 const CHEAPEST_ILQR_GNMS_EULER_SUBSTEPS: usize = 4;
 
-fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool) -> CliResult {
+fn repeat(
+    mode: &str,
+    stages: usize,
+    seconds: f64,
+    threads: usize,
+    overlap: bool,
+    timeline: Option<&std::path::Path>,
+) -> CliResult {
     let [euler, rk4, backward, cheapest_ms, implicit] = modes()?;
     let mode = match mode {
         "euler" => euler,
@@ -461,23 +472,50 @@ fn repeat(mode: &str, stages: usize, seconds: f64, threads: usize, overlap: bool
         "backward-euler" => backward,
         "backward-euler-x4" => cheapest_ms,
         "implicit-euler" => implicit,
-        other => return Err(format!(
+        other => {
+            return Err(format!(
             "unknown mode {other}: euler, rk4, backward-euler, backward-euler-x4 or implicit-euler"
         )
-        .into()),
+            .into())
+        }
     };
     let mut b = solver(stages, mode, threads, overlap)?;
+    b.0.record_timeline(timeline.is_some());
     steady_iteration(&mut b)?;
     let start = Instant::now();
     let mut recs = Vec::new();
+    let mut spans = Vec::new();
     // At least one sample, however short the duration.
     loop {
         recs.push(steady_iteration(&mut b)?);
+        if timeline.is_some() {
+            spans.push(b.0.timeline().to_vec());
+        }
         if start.elapsed().as_secs_f64() >= seconds {
             break;
         }
     }
     let times: Vec<f64> = recs.iter().map(|r| r.time_ms).collect();
+    if let Some(path) = timeline {
+        let mut order: Vec<usize> = (0..recs.len()).collect();
+        order.sort_by(|&i, &j| times[i].total_cmp(&times[j]));
+        let panel = |what: &str, i: usize| super::timeline::Panel {
+            title: format!(
+                "{}, N = {stages}, {threads} thread(s): {what} of {} iterations, {:.3} ms",
+                mode.name(),
+                recs.len(),
+                times[i]
+            ),
+            spans: &spans[i],
+        };
+        let mut panels = [
+            panel("fastest", order[0]),
+            panel("median", order[order.len() / 2]),
+        ];
+        panels[0].title += " (grey: forward sweep, blue: rollouts of intervals, orange: Riccati sweep of an interval)";
+        super::timeline::write_svg(path, &panels)?;
+        eprintln!("timeline: {}", path.display());
+    }
     let p = phases(&recs);
     let fastest = phases_at(&recs, 0.0);
     println!(
@@ -500,7 +538,11 @@ pub fn run(args: BenchArgs) -> CliResult {
             args.seconds,
             args.threads,
             !args.sequential_phases,
+            args.timeline.as_deref(),
         );
+    }
+    if args.timeline.is_some() {
+        return Err("--timeline needs --repeat MODE".into());
     }
     let quick = args.quick;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());

@@ -7,6 +7,7 @@ mod check_derivatives;
 mod dynamics;
 mod paper;
 mod solve;
+mod timeline;
 
 /// Gauss-Newton shooting methods for robot optimal control.
 #[derive(Parser)]
