@@ -76,6 +76,10 @@ pub struct BenchArgs {
     /// timed iteration (forward sweep, rollout tasks, the prepared sweep of each interval).
     #[arg(long, value_name = "PATH")]
     pub timeline: Option<std::path::PathBuf>,
+    /// The algorithm of `--repeat` (`ilqr`, `gnms`, `gnms:M`, `ilqr-gnms:M`; default the timed
+    /// iLQR-GNMS(25)).
+    #[arg(long, value_name = "VARIANT")]
+    pub variant: Option<Variant>,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -312,9 +316,21 @@ fn solver(
     threads: usize,
     overlap: bool,
 ) -> Result<Bench, Box<dyn std::error::Error>> {
+    let variant = Variant::ilqr_gnms(INTERVALS.min(stages));
+    solver_of(variant, stages, mode, threads, overlap)
+}
+
+/// [`solver`] with another variant.
+fn solver_of(
+    variant: Variant,
+    stages: usize,
+    mode: Mode,
+    threads: usize,
+    overlap: bool,
+) -> Result<Bench, Box<dyn std::error::Error>> {
     let (p, guess) = problem(stages, mode)?;
     let settings = Settings {
-        variant: Variant::ilqr_gnms(INTERVALS.min(stages)),
+        variant,
         max_iterations: 1,
         line_search: mode.line_search,
         threads,
@@ -464,6 +480,7 @@ fn repeat(
     threads: usize,
     overlap: bool,
     timeline: Option<&std::path::Path>,
+    variant: Option<Variant>,
 ) -> CliResult {
     let [euler, rk4, backward, cheapest_ms, implicit] = modes()?;
     let mode = match mode {
@@ -479,7 +496,8 @@ fn repeat(
             .into())
         }
     };
-    let mut b = solver(stages, mode, threads, overlap)?;
+    let variant = variant.unwrap_or(Variant::ilqr_gnms(INTERVALS.min(stages)));
+    let mut b = solver_of(variant, stages, mode, threads, overlap)?;
     b.0.record_timeline(timeline.is_some());
     steady_iteration(&mut b)?;
     let start = Instant::now();
@@ -499,27 +517,30 @@ fn repeat(
     if let Some(path) = timeline {
         let mut order: Vec<usize> = (0..recs.len()).collect();
         order.sort_by(|&i, &j| times[i].total_cmp(&times[j]));
-        let panel = |what: &str, i: usize| super::timeline::Panel {
+        let panel = |what: &str, i: usize| {
+            super::timeline::Panel {
             title: format!(
-                "{}, N = {stages}, {threads} thread(s): {what} of {} iterations, {:.3} ms",
+                "{variant}, {}, N = {stages}, {threads} thread(s): {what} of {} iterations, {:.3} ms",
                 mode.name(),
                 recs.len(),
                 times[i]
             ),
             spans: &spans[i],
+        }
         };
         let mut panels = [
             panel("fastest", order[0]),
             panel("median", order[order.len() / 2]),
         ];
-        panels[0].title += " (grey: forward sweep, blue: rollouts of intervals, orange: Riccati sweep of an interval)";
+        panels[0].title +=
+            " - grey: forward sweep, blue: rollouts (intervals), orange: Riccati sweep (interval)";
         super::timeline::write_svg(path, &panels)?;
         eprintln!("timeline: {}", path.display());
     }
     let p = phases(&recs);
     let fastest = phases_at(&recs, 0.0);
     println!(
-        "{}, N = {stages}, {threads} thread(s), {} iterations: min {:.3} ms, p10 {:.3} ms, median {:.3} ms, p90 {:.3} ms; median sample: {p:?}; fastest sample: {fastest:?}",
+        "{variant}, {}, N = {stages}, {threads} thread(s), {} iterations: min {:.3} ms, p10 {:.3} ms, median {:.3} ms, p90 {:.3} ms; median sample: {p:?}; fastest sample: {fastest:?}",
         mode.name(),
         recs.len(),
         quantile(&times, 0.0),
@@ -539,10 +560,11 @@ pub fn run(args: BenchArgs) -> CliResult {
             args.threads,
             !args.sequential_phases,
             args.timeline.as_deref(),
+            args.variant,
         );
     }
-    if args.timeline.is_some() {
-        return Err("--timeline needs --repeat MODE".into());
+    if args.timeline.is_some() || args.variant.is_some() {
+        return Err("--timeline and --variant need --repeat MODE".into());
     }
     let quick = args.quick;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());

@@ -41,11 +41,20 @@ pub fn write_svg(path: &Path, panels: &[Panel<'_>]) -> Result<(), Box<dyn std::e
         .iter()
         .flat_map(|p| p.spans.iter().map(|s| s.end_us))
         .fold(1.0_f64, f64::max);
-    let threads = panels
+    // One row per thread that did anything, in the order of their numbers.
+    let mut rows: Vec<usize> = panels
         .iter()
-        .flat_map(|p| p.spans.iter().map(|s| s.thread + 1))
-        .max()
-        .unwrap_or(1);
+        .flat_map(|p| p.spans.iter().map(|s| s.thread))
+        .collect();
+    rows.sort_unstable();
+    rows.dedup();
+    let row_of = |thread: usize| rows.iter().position(|&t| t == thread).unwrap_or(0) as f64;
+    let name = |row: usize| match rows.get(row) {
+        Some(0) => "caller".to_string(),
+        Some(t) => format!("pool thread {}", t - 1),
+        None => String::new(),
+    };
+    let threads = rows.len().max(1);
     let height = PANEL_HEIGHT * panels.len().max(1) as u32;
     let root = SVGBackend::new(path, (WIDTH, height)).into_drawing_area();
     root.fill(&WHITE)?;
@@ -55,10 +64,10 @@ pub fn write_svg(path: &Path, panels: &[Panel<'_>]) -> Result<(), Box<dyn std::e
         .zip(panels)
     {
         let mut chart = ChartBuilder::on(area)
-            .caption(&panel.title, ("sans-serif", 15))
+            .caption(&panel.title, ("sans-serif", 14))
             .margin(8)
             .x_label_area_size(30)
-            .y_label_area_size(70)
+            .y_label_area_size(95)
             .build_cartesian_2d(0.0..end * 1.02, 0.0..threads as f64)?;
         chart
             .configure_mesh()
@@ -67,13 +76,13 @@ pub fn write_svg(path: &Path, panels: &[Panel<'_>]) -> Result<(), Box<dyn std::e
             // Labels at the rows' middles (0.5, 1.5, ...), none at their edges.
             .y_labels(2 * threads + 1)
             .y_label_formatter(&|y| match y.fract() == 0.5 {
-                true => format!("thread {}", y.floor() as usize),
+                true => name(y.floor() as usize),
                 false => String::new(),
             })
             .x_label_formatter(&|x| format!("{x:.0}"))
             .draw()?;
         for s in panel.spans {
-            let row = s.thread as f64;
+            let row = row_of(s.thread);
             let style = colour(s.kind).filled();
             chart.draw_series(std::iter::once(Rectangle::new(
                 [(s.start_us, row + 0.15), (s.end_us, row + 0.85)],
