@@ -3265,19 +3265,7 @@ mod tests {
             .into_iter()
             .flat_map(|r| [(r, Variant::ilqr_gnms(3)), (r, Variant::gnms_m(9))]);
         for ((stage, iterations), variant) in runs {
-            let (p, guess) = swing_up(37, vec![], vec![]);
-            let problem = Problem {
-                dynamics: Implicit::new(0.05, true),
-                cost: p.cost.inner.clone(),
-                x0: p.x0,
-                stages: p.stages,
-            };
-            let settings = Settings {
-                line_search: LineSearch::FullStep,
-                variant,
-                ..settings(2, true)
-            };
-            let mut s = Solver::new(problem, settings).unwrap();
+            let (mut s, guess) = preparing_solver(37, variant);
             s.initialize(&guess).unwrap();
             for _ in 1..iterations {
                 s.iterate().unwrap();
@@ -3287,6 +3275,30 @@ mod tests {
                 "stage {stage}, {variant}"
             );
         }
+    }
+
+    /// A solver of the swing-up over `stages` whose full-step trials on two threads prepare the
+    /// next iteration (the implicit dynamics yield their sensitivities with the steps).
+    fn preparing_solver(
+        stages: usize,
+        variant: Variant,
+    ) -> (
+        Solver<Implicit, QuadraticTrackingCost<2, 1>, 2, 1>,
+        InitialGuess<2, 1>,
+    ) {
+        let (p, guess) = swing_up(stages, vec![], vec![]);
+        let problem = Problem {
+            dynamics: Implicit::new(0.05, true),
+            cost: p.cost.inner,
+            x0: p.x0,
+            stages: p.stages,
+        };
+        let settings = Settings {
+            line_search: LineSearch::FullStep,
+            variant,
+            ..settings(2, true)
+        };
+        (Solver::new(problem, settings).unwrap(), guess)
     }
 
     /// Whether the next iteration panics with the stage that `at` names set to `stage`.
@@ -3376,20 +3388,8 @@ mod tests {
 
     #[test]
     fn a_prepared_iterations_timeline_covers_every_interval_and_changes_nothing() {
-        let (p, guess) = swing_up(16, vec![], vec![]);
         let run = |record: bool| {
-            let problem = Problem {
-                dynamics: Implicit::new(0.05, true),
-                cost: p.cost.inner.clone(),
-                x0: p.x0,
-                stages: p.stages,
-            };
-            let settings = Settings {
-                line_search: LineSearch::FullStep,
-                variant: Variant::ilqr_gnms(8),
-                ..settings(2, true)
-            };
-            let mut s = Solver::new(problem, settings).unwrap();
+            let (mut s, guess) = preparing_solver(16, Variant::ilqr_gnms(8));
             s.record_timeline(record);
             s.initialize(&guess).unwrap();
             let mut prints = Vec::new();
