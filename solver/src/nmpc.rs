@@ -631,6 +631,7 @@ where
                 l..n,
                 self.problem.dynamics.step_yields_sensitivities(),
                 k,
+                None,
             )?;
             times.overlapped_ms += ms(t);
         }
@@ -661,6 +662,7 @@ where
             0..l,
             self.problem.dynamics.step_yields_sensitivities(),
             k,
+            None,
         )?;
         times.overlapped_ms += ms(t);
         let t = Instant::now();

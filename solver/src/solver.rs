@@ -248,19 +248,24 @@ pub struct IterationRecord {
 /// What a thread did in one [`Span`] of an iteration's timeline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum SpanKind {
-    /// The linear forward sweep (14)-(15) over the whole horizon.
+    /// The linear forward sweep (14)-(15).
     Forward,
-    /// Rollouts of the shooting intervals `first..=last` (side by side when they are several),
-    /// with their stage costs and, when the trial prepares the next iteration, cost models.
+    /// Sensitivities and cost models of a block of stages (all stages at once when the phases
+    /// run one after the other).
+    Linearise,
+    /// Rollouts of the shooting intervals that hold these stages (side by side when they are
+    /// several), with their stage costs and, when the trial prepares the next iteration, their
+    /// cost models.
     Rollout,
-    /// The next iteration's Riccati sweep over the stages of interval `first` (= `last`).
+    /// The Riccati sweep over these stages: a block of the pipelined sweep, or, when a trial
+    /// prepares the next iteration, that iteration's sweep over one interval.
     Sweep,
 }
 
-/// One span of a trial step's timeline (see [`Solver::record_timeline`]): `kind` on `thread` (0:
-/// the thread that called [`Solver::iterate`], k > 0: the pool's thread k - 1) over the shooting
-/// intervals `first..=last`, from `start_us` to `end_us` after `iterate` was called. The gaps
-/// between a thread's spans are its waits.
+/// One span of an iteration's timeline (see [`Solver::record_timeline`]): `kind` on `thread` (0:
+/// the thread that called [`Solver::iterate`], k > 0: the pool's thread k - 1) over the stages
+/// `first..=last`, from `start_us` to `end_us` after `iterate` was called. The gaps between a
+/// thread's spans are its waits.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Span {
     pub thread: usize,
@@ -273,13 +278,13 @@ pub struct Span {
 
 /// The spans of the iteration under way, when recording (a few dozen per iteration; a lock per
 /// span is nothing against their microseconds).
-struct Timeline {
+pub(crate) struct Timeline {
     epoch: Instant,
     spans: std::sync::Mutex<Vec<Span>>,
 }
 
 impl Timeline {
-    /// Records `kind` over intervals `first..=last` from `start` (taken when recording) to now.
+    /// Records `kind` over stages `first..=last` from `start` (taken when recording) to now.
     fn record(
         tl: Option<&Timeline>,
         kind: SpanKind,
@@ -701,9 +706,11 @@ where
         });
     }
 
-    /// What each thread did in the trial steps of the last iteration (the forward sweep, the
-    /// rollout tasks and the prepared sweep over each interval), when recording is on: in a
-    /// prepared iteration that is all of it but the bookkeeping around. Empty otherwise.
+    /// What each thread did in the last iteration, when recording is on (empty otherwise): the
+    /// linearisation and the Riccati sweep (per block when they are pipelined), the forward
+    /// sweep, each rollout task of the trial steps and, when a trial prepares the next
+    /// iteration, that iteration's sweep over each interval. The bookkeeping between them and
+    /// the line search's merit tests are not spans.
     pub fn timeline(&mut self) -> &[Span] {
         match &mut self.ws.timeline {
             Some(tl) => tl.spans.get_mut().unwrap_or_else(|e| e.into_inner()),
@@ -1520,7 +1527,7 @@ where
             // Only fails if already set, which nothing else does.
             let _ = swept[i].set(slice);
         }
-        Timeline::record(timeline, SpanKind::Forward, 0, m - 1, started);
+        Timeline::record(timeline, SpanKind::Forward, 0, n - 1, started);
         dx_n
     };
     // |lambda_i|_inf with lambda_i = s_i + S_i dx_i, S read in place (`S * dx` would copy it first).
@@ -1629,7 +1636,7 @@ where
     let run = group_task(|mut g, slices| {
         let started = Timeline::start(timeline);
         let first = g.iter().flatten().map(|t| t.index).min().unwrap_or(0);
-        let last = group_last(&g);
+        let stages = p.start(first)..p.start(group_last(&g) + 1);
         let mut lambda_max = 0.0_f64;
         for (t, slice) in g.iter_mut().flatten().zip(slices.into_iter().flatten()) {
             lambda_max = lambda_max.max(start(t, slice));
@@ -1661,7 +1668,13 @@ where
                 finish(t, blown);
             }
         }
-        Timeline::record(timeline, SpanKind::Rollout, first, last, started);
+        Timeline::record(
+            timeline,
+            SpanKind::Rollout,
+            stages.start,
+            stages.end - 1,
+            started,
+        );
         (blown.into_iter().flatten().min(), lambda_max)
     });
     let merge = |(b1, l1): (Option<usize>, f64), (b2, l2): (Option<usize>, f64)| {
@@ -1794,7 +1807,8 @@ where
                         }
                     }
                     i -= 1;
-                    Timeline::record(timeline, SpanKind::Sweep, i, i, Some(started));
+                    let (lo, hi) = (p.start(i), p.start(i + 1) - 1);
+                    Timeline::record(timeline, SpanKind::Sweep, lo, hi, Some(started));
                     swept_ms += ms(started);
                 } else if let Some(g) = claim(
                     i,
@@ -2014,14 +2028,17 @@ where
                 0..n,
                 ws.sens_current,
                 k,
+                ws.timeline.as_ref(),
             )?;
             times.overlapped_ms = ms(t);
         }
         false => {
             let current = ws.sens_current;
+            let started = Timeline::start(ws.timeline.as_ref());
             approximate(
                 pool, problem, &ws.x, &ws.u, &mut ws.lq, current, k, &mut times,
             )?;
+            Timeline::record(ws.timeline.as_ref(), SpanKind::Linearise, 0, n - 1, started);
             let t = Instant::now();
             with_pool_awake(pool, || backward_sweep(&ws.lq, &mut ws.sol)).map_err(|e| {
                 SolverError::NonFiniteCost {
@@ -2030,6 +2047,7 @@ where
                 }
             })?;
             times.backward_ms = ms(t);
+            Timeline::record(ws.timeline.as_ref(), SpanKind::Sweep, 0, n - 1, Some(t));
         }
     }
 
@@ -2039,6 +2057,7 @@ where
         let t = Instant::now();
         with_pool_awake(pool, || forward_sweep(&ws.lq, &mut ws.sol));
         times.forward_ms = ms(t);
+        Timeline::record(ws.timeline.as_ref(), SpanKind::Forward, 0, n - 1, Some(t));
     }
 
     // Globalisation: rollouts of the shooting intervals from the updated starts.
@@ -2435,6 +2454,7 @@ pub(crate) fn linearise_and_sweep<D, C, const NX: usize, const NU: usize>(
     stages: std::ops::Range<usize>,
     sensitivities_current: bool,
     iteration: usize,
+    timeline: Option<&Timeline>,
 ) -> Result<(), SolverError>
 where
     D: DiscreteDynamics<NX, NU>,
@@ -2458,6 +2478,7 @@ where
 
     // Linearises a block (sequentially: blocks are the unit of parallelism); its first error.
     let linearise = |blk: &mut Block<'_, NX, NU>| {
+        let started = Timeline::start(timeline);
         let (lo, hi) = (blk.lo, blk.lo + blk.a.len());
         if !sensitivities_current {
             dynamics.sensitivities_factored_block(lo, &x[lo..hi], &u[lo..hi], blk.a, blk.b, blk.t);
@@ -2479,6 +2500,7 @@ where
             };
             first = lower(first, e);
         }
+        Timeline::record(timeline, SpanKind::Linearise, lo, hi - 1, started);
         first
     };
     // Sweeps a block, last stage first (S_{lo + len} is in `sol`); the failing stage.
@@ -2486,6 +2508,7 @@ where
                  blk: &Block<'_, NX, NU>,
                  d: &[SVector<f64, NX>],
                  sol: &mut LqSolution<NX, NU>| {
+        let started = Timeline::start(timeline);
         for j in (0..blk.a.len()).rev() {
             let i = blk.lo + j;
             let models = StageModels {
@@ -2498,6 +2521,8 @@ where
             };
             sweep_stage(work, models, sol, i).map_err(|e| e.stage)?;
         }
+        let last = blk.lo + blk.a.len() - 1;
+        Timeline::record(timeline, SpanKind::Sweep, blk.lo, last, started);
         Ok::<(), usize>(())
     };
     // One set of stage temporaries for the whole sweep, as in `lq::backward_sweep`.
@@ -3387,9 +3412,10 @@ mod tests {
     }
 
     #[test]
-    fn a_prepared_iterations_timeline_covers_every_interval_and_changes_nothing() {
+    fn the_timeline_covers_every_stage_once_per_phase_and_changes_nothing() {
+        let stages = 16;
         let run = |record: bool| {
-            let (mut s, guess) = preparing_solver(16, Variant::ilqr_gnms(8));
+            let (mut s, guess) = preparing_solver(stages, Variant::ilqr_gnms(8));
             s.record_timeline(record);
             s.initialize(&guess).unwrap();
             let mut prints = Vec::new();
@@ -3401,31 +3427,45 @@ mod tests {
                     }
                     IterationOutcome::Stopped(st) => panic!("stopped: {st:?}"),
                 }
-                spans = s.timeline().to_vec();
+                spans.push(s.timeline().to_vec());
             }
-            (prints, spans, s.partition().intervals())
+            (prints, spans)
         };
-        let (plain, none, _) = run(false);
-        let (recorded, spans, m) = run(true);
-        assert!(none.is_empty());
+        let (plain, none) = run(false);
+        let (recorded, spans) = run(true);
+        assert!(none.iter().all(|v| v.is_empty()));
         assert_eq!(plain, recorded);
-        // The third iteration was prepared: one forward sweep, every interval rolled out once and
-        // swept once, last first, each span in order on its thread.
-        let count = |k: SpanKind| spans.iter().filter(|s| s.kind == k).count();
-        assert_eq!(count(SpanKind::Forward), 1);
-        let mut rolled = vec![0; m];
-        for s in spans.iter().filter(|s| s.kind == SpanKind::Rollout) {
-            (s.first..=s.last).for_each(|i| rolled[i] += 1);
-        }
-        assert_eq!(rolled, vec![1; m]);
-        let swept: Vec<usize> = (spans.iter().filter(|s| s.kind == SpanKind::Sweep))
-            .map(|s| s.first)
-            .collect();
-        assert_eq!(swept, (0..m).rev().collect::<Vec<_>>());
-        for s in &spans {
+        // How often each stage appears in spans of `kind`, and those spans' first stages in order.
+        let cover = |v: &[Span], kind: SpanKind| {
+            let mut times = vec![0; stages];
+            let mut firsts = Vec::new();
+            for s in v.iter().filter(|s| s.kind == kind) {
+                (s.first..=s.last).for_each(|i| times[i] += 1);
+                firsts.push(s.first);
+            }
+            (times, firsts)
+        };
+        let once = vec![1; stages];
+        // The first iteration linearises and sweeps in blocks; its trial runs the forward sweep,
+        // rolls out every interval and already sweeps the second iteration.
+        let first = &spans[0];
+        assert_eq!(cover(first, SpanKind::Linearise).0, once);
+        assert_eq!(cover(first, SpanKind::Sweep).0, vec![2; stages]);
+        assert_eq!(cover(first, SpanKind::Forward).0, once);
+        assert_eq!(cover(first, SpanKind::Rollout).0, once);
+        // The third was prepared by the second's trial: it does not linearise, and its own trial
+        // sweeps the next iteration interval by interval, last first.
+        let third = &spans[2];
+        assert_eq!(cover(third, SpanKind::Linearise).0, vec![0; stages]);
+        assert_eq!(cover(third, SpanKind::Forward).0, once);
+        assert_eq!(cover(third, SpanKind::Rollout).0, once);
+        let (swept, order) = cover(third, SpanKind::Sweep);
+        assert_eq!(swept, once);
+        assert_eq!(order, (0..8).rev().map(|i| 2 * i).collect::<Vec<_>>());
+        for s in spans.iter().flatten() {
             assert!(0.0 <= s.start_us && s.start_us <= s.end_us, "{s:?}");
+            assert!(s.thread <= 2, "{s:?}");
         }
-        assert!(spans.iter().all(|s| s.thread <= 2));
     }
 
     #[test]

@@ -533,7 +533,7 @@ fn repeat(
             panel("median", order[order.len() / 2]),
         ];
         panels[0].title +=
-            " - grey: forward sweep, blue: rollouts (intervals), orange: Riccati sweep (interval)";
+            " - stages; grey: forward sweep, green: linearisation, blue: rollouts, orange: Riccati sweep";
         super::timeline::write_svg(path, &panels)?;
         eprintln!("timeline: {}", path.display());
     }

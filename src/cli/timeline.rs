@@ -1,7 +1,8 @@
 //! `gnms bench --repeat MODE --timeline PATH`: what each solver thread did in an iteration, as an
-//! SVG Gantt chart (one panel per iteration shown, one row per thread). The critical path of a
-//! prepared iteration is visible at a glance: the forward sweep, the rollout that the sweep waits
-//! for, then the serial sweep chasing the rollouts.
+//! SVG Gantt chart (one panel per iteration shown, one row per thread, each span labelled with its
+//! stages where the label fits). The critical path of a prepared iteration is visible at a
+//! glance: the forward sweep, the rollout that the sweep waits for, then the serial sweep chasing
+//! the rollouts.
 
 use gnms::solver::{Span, SpanKind};
 use plotters::prelude::*;
@@ -19,6 +20,7 @@ const PANEL_HEIGHT: u32 = 190;
 fn colour(kind: SpanKind) -> RGBColor {
     match kind {
         SpanKind::Forward => RGBColor(150, 150, 150),
+        SpanKind::Linearise => RGBColor(60, 160, 90),
         SpanKind::Rollout => RGBColor(70, 120, 190),
         SpanKind::Sweep => RGBColor(230, 140, 40),
     }
