@@ -115,3 +115,44 @@ pub fn write_svg(path: &Path, panels: &[Panel<'_>]) -> Result<(), Box<dyn std::e
     root.present()?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn span(thread: usize, kind: SpanKind, first: usize, last: usize, t: (f64, f64)) -> Span {
+        Span {
+            thread,
+            kind,
+            first,
+            last,
+            start_us: t.0,
+            end_us: t.1,
+        }
+    }
+
+    #[test]
+    fn the_svg_has_a_row_per_working_thread_and_labels_where_they_fit() {
+        let spans = [
+            span(1, SpanKind::Forward, 0, 124, (5.0, 80.0)),
+            span(2, SpanKind::Rollout, 105, 124, (80.0, 250.0)),
+            span(1, SpanKind::Sweep, 120, 124, (250.0, 251.0)),
+        ];
+        let path = std::env::temp_dir().join(format!("gnms-timeline-{}.svg", std::process::id()));
+        let panels = [Panel {
+            title: "test".into(),
+            spans: &spans,
+        }];
+        write_svg(&path, &panels).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        // The backend writes each text on a line of its own.
+        let has = |text: &str| svg.lines().any(|l| l.trim() == text);
+        assert!(has("forward") && has("105-124"));
+        // One microsecond is too narrow for its label.
+        assert!(!has("120-124"));
+        // Threads 1 and 2 (the pool's 0 and 1) have rows, the idle caller has none.
+        assert!(svg.contains("pool thread 0") && svg.contains("pool thread 1"));
+        assert!(!svg.contains("caller"));
+    }
+}
