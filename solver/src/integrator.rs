@@ -467,9 +467,13 @@ fn largest_abs<const L: usize>(v: &[f64]) -> f64 {
     best
 }
 
-/// Pivots per block of [`gauss_jordan_body`]. Four multiplier columns of a 36-state model fill 18 of
-/// AVX-512's 32 registers; every other column is then read and written once per four pivots.
-const GJ_BLOCK: usize = 4;
+/// Pivots per block of [`gauss_jordan_body`]: every other column is read and written once per
+/// block, and carries the block's panel rows through a chain of B^2 scalar steps. Three was the
+/// fastest at HyQ's 36 states (criterion `hyq/step/backward_euler_sensitivities`, f_jac and the
+/// elimination with B's 12 columns, builds alternated at 06:27-06:36 on 2026-12-14): 10.92-11.08 us
+/// against 11.24-11.68 us with four and 11.44-12.21 us with two; six was slower on the one-thread
+/// iteration (1.96-1.97 against 1.83-1.93 ms).
+const GJ_BLOCK: usize = 3;
 
 /// Pivots k0..k0 + B of Gauss-Jordan elimination, each the largest entry of its column in rows below
 /// it up to `end`. First the panel, columns k0..k0 + B, is eliminated
