@@ -311,6 +311,11 @@ impl Timeline {
     fn start(tl: Option<&Timeline>) -> Option<Instant> {
         tl.map(|_| Instant::now())
     }
+
+    /// The spans, without locking (a panic while one was pushed leaves them as they were).
+    fn spans_mut(&mut self) -> &mut Vec<Span> {
+        self.spans.get_mut().unwrap_or_else(|e| e.into_inner())
+    }
 }
 
 /// A stored iterate: states, controls and defects after an iteration.
@@ -713,7 +718,7 @@ where
     /// the line search's merit tests are not spans.
     pub fn timeline(&mut self) -> &[Span] {
         match &mut self.ws.timeline {
-            Some(tl) => tl.spans.get_mut().unwrap_or_else(|e| e.into_inner()),
+            Some(tl) => tl.spans_mut(),
             None => &[],
         }
     }
@@ -882,10 +887,7 @@ where
         let st = self.state.ok_or(SolverError::NotInitialized)?;
         if let Some(tl) = &mut self.ws.timeline {
             tl.epoch = t_start;
-            tl.spans
-                .get_mut()
-                .unwrap_or_else(|e| e.into_inner())
-                .clear();
+            tl.spans_mut().clear();
         }
         let Self {
             problem,
