@@ -528,6 +528,11 @@ fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FM
         f[i][k] = 0.0;
         for j in (k0..k0 + B).filter(|&j| j != k) {
             let col = &mut m[j];
+            // In the sparse blocks most panel columns have nothing to take either (see below);
+            // their update would only delay the next pivot's search.
+            if sparse && col[k] == 0.0 {
+                continue;
+            }
             let t = col[k] * inv[i];
             for r in 0..NX {
                 col[r] = madd::<FMA>(-f[i][r], t, col[r]);
