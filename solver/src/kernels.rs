@@ -1214,6 +1214,11 @@ macro_rules! variant {
             }
 
             $(#[target_feature(enable = $feat)])?
+            pub(super) fn finite(v: &[f64]) -> bool {
+                all_finite_body::<{ 4 * $w }>(v)
+            }
+
+            $(#[target_feature(enable = $feat)])?
             pub(super) fn stage<const NX: usize, const NU: usize>(
                 work: &mut StageWork<NX, NU>,
                 inp: &StageInput<'_, NX, NU>,
@@ -1373,12 +1378,19 @@ pub fn is_positive_definite<const N: usize>(h: &SMatrix<f64, N, N>) -> bool {
     cholesky_lower::<N, false>(&h.data.0, &mut l, &mut inv_diag)
 }
 
-/// Whether every entry of `v` is finite, in one branch-free pass that vectorises (eight running
-/// sums of x * 0, which is 0 for a finite x and NaN otherwise), where `iter().all(is_finite)`
-/// tests and branches at every entry.
+/// Whether every entry of `v` is finite, in one branch-free pass that vectorises (L running sums
+/// of x * 0, which is 0 for a finite x and NaN otherwise), where `iter().all(is_finite)` tests and
+/// branches at every entry. With the best variant of this CPU: four registers of running sums,
+/// whose multiplies and adds then fill the vector units (the solver checks every stage's A_n and
+/// B_n, 1728 numbers at HyQ's size).
 pub fn all_finite(v: &[f64]) -> bool {
-    let mut lanes = [0.0f64; 8];
-    let mut chunks = v.chunks_exact(8);
+    dispatch!(Isa::detect(), finite(v))
+}
+
+#[inline(always)]
+fn all_finite_body<const L: usize>(v: &[f64]) -> bool {
+    let mut lanes = [0.0f64; L];
+    let mut chunks = v.chunks_exact(L);
     for c in &mut chunks {
         for (l, x) in lanes.iter_mut().zip(c) {
             *l += x * 0.0;
