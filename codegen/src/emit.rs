@@ -845,12 +845,10 @@ pub(crate) fn function(
         let nfl = Literal::usize_unsuffixed(factor_len);
         entry_stmts.push(quote!(let mut fac = [0.0f64; #nfl];));
     }
-    // The lane entry's: its outputs start as zeros (locals), so it needs no zero-fill.
+    // The lane entry's outputs and factor live in a per-thread workspace that starts as zeros and
+    // keeps what the last call left: every call writes the same entries, so those it never writes
+    // stay zero, except the rows the deferred solve overwrites in place, which it zeroes below.
     let mut lane_entry = Vec::new();
-    if solve.is_some() {
-        let nfl = Literal::usize_unsuffixed(factor_len);
-        lane_entry.push(quote!(let mut fac = [V::ZERO; #nfl];));
-    }
     // Zero-fill each block with a constant zero output first, then write the remaining entries.
     for &blk in blocks.iter().filter(|b| **b != Block::Factor) {
         let has_zero = graph
@@ -903,6 +901,18 @@ pub(crate) fn function(
                 entry_uses.out[block_slot(*blk)] = true;
             }
             Operand::Node(id) => outputs_of[id as usize].push(k),
+        }
+    }
+    if let Some(plan) = solve {
+        let rows = plan.spec.row..plan.spec.row + plan.spec.n;
+        for &j in &plan.columns {
+            for i in rows.clone() {
+                let k = nx + j * nx + i;
+                if matches!(graph.outputs()[k], Operand::Const(c) if c == 0.0) {
+                    let lv = &targets[k].0;
+                    lane_entry.push(quote!(#lv = V::ZERO;));
+                }
+            }
         }
     }
 
@@ -1027,27 +1037,31 @@ pub(crate) fn function(
             let mut args = Vec::new();
             let mut pass = Vec::new();
             // Parameter and argument in the entry (the lane entry's too).
-            let mut param = |p: TokenStream, a: TokenStream, n: &str| {
+            // The lane instance holds the work array and the factor by reference (its per-thread
+            // workspace) and passes them on as they are: `la`.
+            let mut largs = Vec::new();
+            let mut param = |p: TokenStream, a: TokenStream, la: TokenStream, n: &str| {
                 params.push(p);
                 args.push(a);
+                largs.push(la);
                 pass.push(format_ident!("{}", n));
             };
             if uses.x {
-                param(quote!(x: &[f64; #nxl]), quote!(x), "x");
+                param(quote!(x: &[f64; #nxl]), quote!(x), quote!(x), "x");
             }
             if uses.u {
-                param(quote!(u: &[f64; #nul]), quote!(u), "u");
+                param(quote!(u: &[f64; #nul]), quote!(u), quote!(u), "u");
             }
             if uses.sin {
-                param(quote!(sin: &[f64; #trig_len]), quote!(&sin), "sin");
+                param(quote!(sin: &[f64; #trig_len]), quote!(&sin), quote!(&sin), "sin");
             }
             if uses.cos {
-                param(quote!(cos: &[f64; #trig_len]), quote!(&cos), "cos");
+                param(quote!(cos: &[f64; #trig_len]), quote!(&cos), quote!(&cos), "cos");
             }
             if uses.w_write {
-                param(quote!(w: &mut [f64; #nwl]), quote!(&mut w), "w");
+                param(quote!(w: &mut [f64; #nwl]), quote!(&mut w), quote!(w), "w");
             } else if uses.w_read {
-                param(quote!(w: &[f64; #nwl]), quote!(&w), "w");
+                param(quote!(w: &[f64; #nwl]), quote!(&w), quote!(w), "w");
             }
             for &blk in blocks {
                 if uses.out[block_slot(blk)] {
@@ -1058,7 +1072,7 @@ pub(crate) fn function(
                     } else {
                         quote!(#p)
                     };
-                    param(quote!(#p: &mut #ty), a, &p.to_string());
+                    param(quote!(#p: &mut #ty), a, quote!(#p), &p.to_string());
                 }
             }
             let piece_doc = format!(" Piece {c} of `{name}` (statements in trace order).");
@@ -1105,7 +1119,7 @@ pub(crate) fn function(
                             #(#lstmts)*
                         }
                     });
-                    lane_calls.push(quote!(#pl(#(#args),*);));
+                    lane_calls.push(quote!(#pl(#(#largs),*);));
                 }
             } else {
                 items.push(quote! {
@@ -1138,7 +1152,7 @@ pub(crate) fn function(
             let vector = format_ident!("{}_solve_fma", name);
             entry_fma.push(quote!(#vector(&fac, a, b);));
             let lanes = format_ident!("{}_solve_lanes", name);
-            lane_calls.push(quote!(#lanes(&fac, a, b);));
+            lane_calls.push(quote!(#lanes(fac, a, b);));
         }
     }
     let x_param = if all.x {
@@ -1242,10 +1256,10 @@ pub(crate) fn function(
              in the lanes of `{name}_lanes`, the rest one by one. Bit for bit `{name}` at each input."
         );
         let lanes_name = format_ident!("{}_lanes", name);
-        let (mut lparams, mut bind_lanes, mut scatters) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut lparams, mut scatters) = (Vec::new(), Vec::new());
+        let (mut fields, mut zeros, mut names) = (Vec::new(), Vec::new(), Vec::new());
         for &blk in blocks.iter().filter(|b| **b != Block::Factor) {
             let (p, all, ty) = (blk.param(), block_param(blk), out_ty(blk));
-            let local = format_ident!("lanes_{}", p);
             let lty = to_lanes(ty.clone());
             let zero = match blk {
                 Block::F => quote!([V::ZERO; #nxl]),
@@ -1253,7 +1267,9 @@ pub(crate) fn function(
                 _ => quote!([[V::ZERO; #nxl]; #nul]),
             };
             lparams.push(quote!(#all: &mut [&mut #ty; K]));
-            bind_lanes.push(quote!(let mut #local: #lty = #zero; let #p = &mut #local;));
+            fields.push(quote!(#p: #lty));
+            zeros.push(quote!(#p: #zero));
+            names.push(p.clone());
             let (src, dst) = if blk == Block::F {
                 (quote!(&#p[..]), quote!(|o| &mut o[..]))
             } else {
@@ -1283,8 +1299,36 @@ pub(crate) fn function(
             });
         }
         if n_slots > 0 {
-            lane_locals.push(quote!(let mut w = [V::ZERO; #nwl];));
+            fields.push(quote!(w: [V; #nwl]));
+            zeros.push(quote!(w: [V::ZERO; #nwl]));
+            names.push(format_ident!("w"));
         }
+        if solve.is_some() {
+            let nfl = Literal::usize_unsuffixed(factor_len);
+            fields.push(quote!(fac: [V; #nfl]));
+            zeros.push(quote!(fac: [V::ZERO; #nfl]));
+            names.push(format_ident!("fac"));
+        }
+        let work_ty = format_ident!("{}LanesWork", camel(name));
+        let work = format_ident!("{}_LANES_WORK", name.to_uppercase());
+        let work_doc = format!(
+            " The outputs and workspace of `{name}_lanes`, one per thread, zeroed once: every call \
+             writes the same entries (and zeroes the rows its solve overwrites), so the others stay \
+             zero. Zeroed at every call instead (86 kB for HyQ's f_jac), they took 8 % of its time."
+        );
+        items.push(quote! {
+            #[doc = #work_doc]
+            struct #work_ty { #(#fields),* }
+            impl #work_ty {
+                /// All zeros, on the heap.
+                fn zeros() -> ::core::cell::RefCell<Box<Self>> {
+                    ::core::cell::RefCell::new(Box::new(Self { #(#zeros),* }))
+                }
+            }
+            thread_local! {
+                static #work: ::core::cell::RefCell<Box<#work_ty>> = #work_ty::zeros();
+            }
+        });
         let lanes_doc = format!(
             " `{name}` at inputs k0..k0 + 4 of a block in the four lanes of each value (one input \
              per lane), then each lane's outputs stored to its input's: bit for bit `{name}` at each \
@@ -1297,6 +1341,7 @@ pub(crate) fn function(
             #lints
             #[allow(unused_variables)]
             fn #lanes_name<const K: usize>(
+                work: &mut #work_ty,
                 xs: &[&[f64; #nxl]; K],
                 us: &[&[f64; #nul]; K],
                 #(#lparams,)*
@@ -1304,7 +1349,7 @@ pub(crate) fn function(
             ) {
                 let x: &[V; #nxl] = &::core::array::from_fn(|i| V(::core::array::from_fn(|l| xs[k0 + l][i])));
                 let u: &[V; #nul] = &::core::array::from_fn(|i| V(::core::array::from_fn(|l| us[k0 + l][i])));
-                #(#bind_lanes)*
+                let #work_ty { #(#names),* } = work;
                 #(#lane_locals)*
                 #(#lane_entry)*
                 #(#lane_calls)*
@@ -1317,10 +1362,15 @@ pub(crate) fn function(
                 #[cfg(target_arch = "x86_64")]
                 if fma_available() {
                     let lanes = K / 4 * 4;
-                    for k0 in (0..lanes).step_by(4) {
-                        // SAFETY: `fma_available` confirmed that this CPU has every feature the
-                        // lane and FMA instances are compiled with; k0 + 4 <= K.
-                        unsafe { #lanes_name(&xs, &us, #(&mut #outs,)* k0) };
+                    if lanes > 0 {
+                        #work.with_borrow_mut(|work| {
+                            for k0 in (0..lanes).step_by(4) {
+                                // SAFETY: `fma_available` confirmed that this CPU has every
+                                // feature the lane and FMA instances are compiled with;
+                                // k0 + 4 <= K.
+                                unsafe { #lanes_name(work, &xs, &us, #(&mut #outs,)* k0) };
+                            }
+                        });
                     }
                     for k in lanes..K {
                         // SAFETY: as above.

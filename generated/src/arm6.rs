@@ -12424,12 +12424,39 @@ fn f_jac_solve_lanes(fac: &[V; 21], a: &mut [[V; 12]; 12], b: &mut [[V; 12]; 6])
         c[11] = v5;
     }
 }
+/// The outputs and workspace of `f_jac_lanes`, one per thread, zeroed once: every call writes the same entries (and zeroes the rows its solve overwrites), so the others stay zero. Zeroed at every call instead (86 kB for HyQ's f_jac), they took 8 % of its time.
+struct FJacLanesWork {
+    xdot: [V; 12],
+    a: [[V; 12]; 12],
+    b: [[V; 12]; 6],
+    w: [V; 238],
+    fac: [V; 21],
+}
+impl FJacLanesWork {
+    /// All zeros, on the heap.
+    fn zeros() -> ::core::cell::RefCell<Box<Self>> {
+        ::core::cell::RefCell::new(
+            Box::new(Self {
+                xdot: [V::ZERO; 12],
+                a: [[V::ZERO; 12]; 12],
+                b: [[V::ZERO; 12]; 6],
+                w: [V::ZERO; 238],
+                fac: [V::ZERO; 21],
+            }),
+        )
+    }
+}
+thread_local! {
+    static F_JAC_LANES_WORK : ::core::cell::RefCell < Box < FJacLanesWork >> =
+    FJacLanesWork::zeros();
+}
 /// `f_jac` at inputs k0..k0 + 4 of a block in the four lanes of each value (one input per lane), then each lane's outputs stored to its input's: bit for bit `f_jac` at each input, in about two thirds of the time of the four one after the other. Safety: only for a CPU with AVX2 and FMA (`fma_available()`); k0 + 4 <= K.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 #[allow(unused_variables)]
 fn f_jac_lanes<const K: usize>(
+    work: &mut FJacLanesWork,
     xs: &[&[f64; 12]; K],
     us: &[&[f64; 6]; K],
     xdots: &mut [&mut [f64; 12]; K],
@@ -12443,12 +12470,7 @@ fn f_jac_lanes<const K: usize>(
     let u: &[V; 6] = &::core::array::from_fn(|i| V(
         ::core::array::from_fn(|l| us[k0 + l][i]),
     ));
-    let mut lanes_xdot: [V; 12] = [V::ZERO; 12];
-    let xdot = &mut lanes_xdot;
-    let mut lanes_a: [[V; 12]; 12] = [[V::ZERO; 12]; 12];
-    let a = &mut lanes_a;
-    let mut lanes_b: [[V; 12]; 6] = [[V::ZERO; 12]; 6];
-    let b = &mut lanes_b;
+    let FJacLanesWork { xdot, a, b, w, fac } = work;
     let angles = [x[1], x[2], x[3], x[4], x[5]];
     let flat: [f64; 20] = ::core::array::from_fn(|t| angles[t / 4].0[t % 4]);
     let (s, c) = sin_cos::<true, 20>(&flat);
@@ -12458,8 +12480,6 @@ fn f_jac_lanes<const K: usize>(
     let cos: [V; 5] = ::core::array::from_fn(|k| V(
         ::core::array::from_fn(|l| c[4 * k + l]),
     ));
-    let mut w = [V::ZERO; 238];
-    let mut fac = [V::ZERO; 21];
     xdot[0] = x[6];
     xdot[1] = x[7];
     xdot[2] = x[8];
@@ -12479,10 +12499,40 @@ fn f_jac_lanes<const K: usize>(
     b[4][10] = V::splat(-1.0f64);
     b[5][11] = V::splat(-1.0f64);
     fac[20] = V::splat(-7802.522239832793f64);
-    f_jac_part_0_lanes(x, u, &sin, &cos, &mut w, xdot, a, &mut fac);
-    f_jac_part_1_lanes(x, &mut w, a);
-    f_jac_part_2_lanes(x, &w, a);
-    f_jac_solve_lanes(&fac, a, b);
+    b[0][7] = V::ZERO;
+    b[0][8] = V::ZERO;
+    b[0][9] = V::ZERO;
+    b[0][10] = V::ZERO;
+    b[0][11] = V::ZERO;
+    b[1][6] = V::ZERO;
+    b[1][8] = V::ZERO;
+    b[1][9] = V::ZERO;
+    b[1][10] = V::ZERO;
+    b[1][11] = V::ZERO;
+    b[2][6] = V::ZERO;
+    b[2][7] = V::ZERO;
+    b[2][9] = V::ZERO;
+    b[2][10] = V::ZERO;
+    b[2][11] = V::ZERO;
+    b[3][6] = V::ZERO;
+    b[3][7] = V::ZERO;
+    b[3][8] = V::ZERO;
+    b[3][10] = V::ZERO;
+    b[3][11] = V::ZERO;
+    b[4][6] = V::ZERO;
+    b[4][7] = V::ZERO;
+    b[4][8] = V::ZERO;
+    b[4][9] = V::ZERO;
+    b[4][11] = V::ZERO;
+    b[5][6] = V::ZERO;
+    b[5][7] = V::ZERO;
+    b[5][8] = V::ZERO;
+    b[5][9] = V::ZERO;
+    b[5][10] = V::ZERO;
+    f_jac_part_0_lanes(x, u, &sin, &cos, w, xdot, a, fac);
+    f_jac_part_1_lanes(x, w, a);
+    f_jac_part_2_lanes(x, w, a);
+    f_jac_solve_lanes(fac, a, b);
     ::gnms_solver::kernels::lanes::scatter(
         &xdot[..],
         xdots[k0..k0 + 4].iter_mut().map(|o| &mut o[..]),
@@ -12507,8 +12557,23 @@ pub fn f_jac_block<const K: usize>(
     #[cfg(target_arch = "x86_64")]
     if fma_available() {
         let lanes = K / 4 * 4;
-        for k0 in (0..lanes).step_by(4) {
-            unsafe { f_jac_lanes(&xs, &us, &mut xdots, &mut a_s, &mut b_s, k0) };
+        if lanes > 0 {
+            F_JAC_LANES_WORK
+                .with_borrow_mut(|work| {
+                    for k0 in (0..lanes).step_by(4) {
+                        unsafe {
+                            f_jac_lanes(
+                                work,
+                                &xs,
+                                &us,
+                                &mut xdots,
+                                &mut a_s,
+                                &mut b_s,
+                                k0,
+                            )
+                        };
+                    }
+                });
         }
         for k in lanes..K {
             unsafe {

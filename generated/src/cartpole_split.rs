@@ -522,12 +522,37 @@ fn f_jac_part_3_lanes(
     let v61 = V::mul(w[9], v49);
     xdot[3] = v61;
 }
+/// The outputs and workspace of `f_jac_lanes`, one per thread, zeroed once: every call writes the same entries (and zeroes the rows its solve overwrites), so the others stay zero. Zeroed at every call instead (86 kB for HyQ's f_jac), they took 8 % of its time.
+struct FJacLanesWork {
+    xdot: [V; 4],
+    a: [[V; 4]; 4],
+    b: [[V; 4]; 1],
+    w: [V; 15],
+}
+impl FJacLanesWork {
+    /// All zeros, on the heap.
+    fn zeros() -> ::core::cell::RefCell<Box<Self>> {
+        ::core::cell::RefCell::new(
+            Box::new(Self {
+                xdot: [V::ZERO; 4],
+                a: [[V::ZERO; 4]; 4],
+                b: [[V::ZERO; 4]; 1],
+                w: [V::ZERO; 15],
+            }),
+        )
+    }
+}
+thread_local! {
+    static F_JAC_LANES_WORK : ::core::cell::RefCell < Box < FJacLanesWork >> =
+    FJacLanesWork::zeros();
+}
 /// `f_jac` at inputs k0..k0 + 4 of a block in the four lanes of each value (one input per lane), then each lane's outputs stored to its input's: bit for bit `f_jac` at each input, in about two thirds of the time of the four one after the other. Safety: only for a CPU with AVX2 and FMA (`fma_available()`); k0 + 4 <= K.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 #[allow(unused_variables)]
 fn f_jac_lanes<const K: usize>(
+    work: &mut FJacLanesWork,
     xs: &[&[f64; 4]; K],
     us: &[&[f64; 1]; K],
     xdots: &mut [&mut [f64; 4]; K],
@@ -541,12 +566,7 @@ fn f_jac_lanes<const K: usize>(
     let u: &[V; 1] = &::core::array::from_fn(|i| V(
         ::core::array::from_fn(|l| us[k0 + l][i]),
     ));
-    let mut lanes_xdot: [V; 4] = [V::ZERO; 4];
-    let xdot = &mut lanes_xdot;
-    let mut lanes_a: [[V; 4]; 4] = [[V::ZERO; 4]; 4];
-    let a = &mut lanes_a;
-    let mut lanes_b: [[V; 4]; 1] = [[V::ZERO; 4]; 1];
-    let b = &mut lanes_b;
+    let FJacLanesWork { xdot, a, b, w } = work;
     let angles = [x[1]];
     let flat: [f64; 4] = ::core::array::from_fn(|t| angles[t / 4].0[t % 4]);
     let (s, c) = sin_cos::<true, 4>(&flat);
@@ -556,15 +576,14 @@ fn f_jac_lanes<const K: usize>(
     let cos: [V; 1] = ::core::array::from_fn(|k| V(
         ::core::array::from_fn(|l| c[4 * k + l]),
     ));
-    let mut w = [V::ZERO; 15];
     xdot[0] = x[2];
     xdot[1] = x[3];
     a[2][0] = V::splat(1.0f64);
     a[3][1] = V::splat(1.0f64);
-    f_jac_part_0_lanes(x, &sin, &cos, &mut w);
-    f_jac_part_1_lanes(u, &mut w, a, b);
-    f_jac_part_2_lanes(u, &mut w);
-    f_jac_part_3_lanes(&w, xdot, a, b);
+    f_jac_part_0_lanes(x, &sin, &cos, w);
+    f_jac_part_1_lanes(u, w, a, b);
+    f_jac_part_2_lanes(u, w);
+    f_jac_part_3_lanes(w, xdot, a, b);
     ::gnms_solver::kernels::lanes::scatter(
         &xdot[..],
         xdots[k0..k0 + 4].iter_mut().map(|o| &mut o[..]),
@@ -589,8 +608,23 @@ pub fn f_jac_block<const K: usize>(
     #[cfg(target_arch = "x86_64")]
     if fma_available() {
         let lanes = K / 4 * 4;
-        for k0 in (0..lanes).step_by(4) {
-            unsafe { f_jac_lanes(&xs, &us, &mut xdots, &mut a_s, &mut b_s, k0) };
+        if lanes > 0 {
+            F_JAC_LANES_WORK
+                .with_borrow_mut(|work| {
+                    for k0 in (0..lanes).step_by(4) {
+                        unsafe {
+                            f_jac_lanes(
+                                work,
+                                &xs,
+                                &us,
+                                &mut xdots,
+                                &mut a_s,
+                                &mut b_s,
+                                k0,
+                            )
+                        };
+                    }
+                });
         }
         for k in lanes..K {
             unsafe {

@@ -46968,12 +46968,39 @@ fn f_jac_solve_lanes(fac: &[V; 171], a: &mut [[V; 36]; 36], b: &mut [[V; 36]; 12
         c[35] = v17;
     }
 }
+/// The outputs and workspace of `f_jac_lanes`, one per thread, zeroed once: every call writes the same entries (and zeroes the rows its solve overwrites), so the others stay zero. Zeroed at every call instead (86 kB for HyQ's f_jac), they took 8 % of its time.
+struct FJacLanesWork {
+    xdot: [V; 36],
+    a: [[V; 36]; 36],
+    b: [[V; 36]; 12],
+    w: [V; 768],
+    fac: [V; 171],
+}
+impl FJacLanesWork {
+    /// All zeros, on the heap.
+    fn zeros() -> ::core::cell::RefCell<Box<Self>> {
+        ::core::cell::RefCell::new(
+            Box::new(Self {
+                xdot: [V::ZERO; 36],
+                a: [[V::ZERO; 36]; 36],
+                b: [[V::ZERO; 36]; 12],
+                w: [V::ZERO; 768],
+                fac: [V::ZERO; 171],
+            }),
+        )
+    }
+}
+thread_local! {
+    static F_JAC_LANES_WORK : ::core::cell::RefCell < Box < FJacLanesWork >> =
+    FJacLanesWork::zeros();
+}
 /// `f_jac` at inputs k0..k0 + 4 of a block in the four lanes of each value (one input per lane), then each lane's outputs stored to its input's: bit for bit `f_jac` at each input, in about two thirds of the time of the four one after the other. Safety: only for a CPU with AVX2 and FMA (`fma_available()`); k0 + 4 <= K.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_lines, clippy::excessive_precision, clippy::unreadable_literal)]
 #[allow(unused_variables)]
 fn f_jac_lanes<const K: usize>(
+    work: &mut FJacLanesWork,
     xs: &[&[f64; 36]; K],
     us: &[&[f64; 12]; K],
     xdots: &mut [&mut [f64; 36]; K],
@@ -46987,12 +47014,7 @@ fn f_jac_lanes<const K: usize>(
     let u: &[V; 12] = &::core::array::from_fn(|i| V(
         ::core::array::from_fn(|l| us[k0 + l][i]),
     ));
-    let mut lanes_xdot: [V; 36] = [V::ZERO; 36];
-    let xdot = &mut lanes_xdot;
-    let mut lanes_a: [[V; 36]; 36] = [[V::ZERO; 36]; 36];
-    let a = &mut lanes_a;
-    let mut lanes_b: [[V; 36]; 12] = [[V::ZERO; 36]; 12];
-    let b = &mut lanes_b;
+    let FJacLanesWork { xdot, a, b, w, fac } = work;
     let angles = [
         x[0],
         x[1],
@@ -47018,8 +47040,6 @@ fn f_jac_lanes<const K: usize>(
     let cos: [V; 15] = ::core::array::from_fn(|k| V(
         ::core::array::from_fn(|l| c[4 * k + l]),
     ));
-    let mut w = [V::ZERO; 768];
-    let mut fac = [V::ZERO; 171];
     xdot[6] = x[24];
     xdot[7] = x[25];
     xdot[8] = x[26];
@@ -47061,17 +47081,437 @@ fn f_jac_lanes<const K: usize>(
     fac[164] = V::splat(-38.18982215767189f64);
     fac[167] = V::splat(-38.18982215767189f64);
     fac[170] = V::splat(-38.18982215767189f64);
-    f_jac_part_0_lanes(x, &sin, &cos, &mut w, a);
-    f_jac_part_1_lanes(x, u, &mut w, xdot, a, &mut fac);
-    f_jac_part_2_lanes(x, &mut w, a);
-    f_jac_part_3_lanes(x, &mut w, a);
-    f_jac_part_4_lanes(x, &mut w, a);
-    f_jac_part_5_lanes(x, &mut w, a);
-    f_jac_part_6_lanes(x, &mut w, a);
-    f_jac_part_7_lanes(x, &mut w, a);
-    f_jac_part_8_lanes(x, &mut w, a);
-    f_jac_part_9_lanes(x, &w, a);
-    f_jac_solve_lanes(&fac, a, b);
+    a[6][27] = V::ZERO;
+    a[6][28] = V::ZERO;
+    a[6][29] = V::ZERO;
+    a[6][30] = V::ZERO;
+    a[6][31] = V::ZERO;
+    a[6][32] = V::ZERO;
+    a[6][33] = V::ZERO;
+    a[6][34] = V::ZERO;
+    a[6][35] = V::ZERO;
+    a[7][27] = V::ZERO;
+    a[7][28] = V::ZERO;
+    a[7][29] = V::ZERO;
+    a[7][30] = V::ZERO;
+    a[7][31] = V::ZERO;
+    a[7][32] = V::ZERO;
+    a[7][33] = V::ZERO;
+    a[7][34] = V::ZERO;
+    a[7][35] = V::ZERO;
+    a[8][27] = V::ZERO;
+    a[8][28] = V::ZERO;
+    a[8][29] = V::ZERO;
+    a[8][30] = V::ZERO;
+    a[8][31] = V::ZERO;
+    a[8][32] = V::ZERO;
+    a[8][33] = V::ZERO;
+    a[8][34] = V::ZERO;
+    a[8][35] = V::ZERO;
+    a[9][24] = V::ZERO;
+    a[9][25] = V::ZERO;
+    a[9][26] = V::ZERO;
+    a[9][30] = V::ZERO;
+    a[9][31] = V::ZERO;
+    a[9][32] = V::ZERO;
+    a[9][33] = V::ZERO;
+    a[9][34] = V::ZERO;
+    a[9][35] = V::ZERO;
+    a[10][24] = V::ZERO;
+    a[10][25] = V::ZERO;
+    a[10][26] = V::ZERO;
+    a[10][30] = V::ZERO;
+    a[10][31] = V::ZERO;
+    a[10][32] = V::ZERO;
+    a[10][33] = V::ZERO;
+    a[10][34] = V::ZERO;
+    a[10][35] = V::ZERO;
+    a[11][24] = V::ZERO;
+    a[11][25] = V::ZERO;
+    a[11][26] = V::ZERO;
+    a[11][30] = V::ZERO;
+    a[11][31] = V::ZERO;
+    a[11][32] = V::ZERO;
+    a[11][33] = V::ZERO;
+    a[11][34] = V::ZERO;
+    a[11][35] = V::ZERO;
+    a[12][24] = V::ZERO;
+    a[12][25] = V::ZERO;
+    a[12][26] = V::ZERO;
+    a[12][27] = V::ZERO;
+    a[12][28] = V::ZERO;
+    a[12][29] = V::ZERO;
+    a[12][33] = V::ZERO;
+    a[12][34] = V::ZERO;
+    a[12][35] = V::ZERO;
+    a[13][24] = V::ZERO;
+    a[13][25] = V::ZERO;
+    a[13][26] = V::ZERO;
+    a[13][27] = V::ZERO;
+    a[13][28] = V::ZERO;
+    a[13][29] = V::ZERO;
+    a[13][33] = V::ZERO;
+    a[13][34] = V::ZERO;
+    a[13][35] = V::ZERO;
+    a[14][24] = V::ZERO;
+    a[14][25] = V::ZERO;
+    a[14][26] = V::ZERO;
+    a[14][27] = V::ZERO;
+    a[14][28] = V::ZERO;
+    a[14][29] = V::ZERO;
+    a[14][33] = V::ZERO;
+    a[14][34] = V::ZERO;
+    a[14][35] = V::ZERO;
+    a[15][24] = V::ZERO;
+    a[15][25] = V::ZERO;
+    a[15][26] = V::ZERO;
+    a[15][27] = V::ZERO;
+    a[15][28] = V::ZERO;
+    a[15][29] = V::ZERO;
+    a[15][30] = V::ZERO;
+    a[15][31] = V::ZERO;
+    a[15][32] = V::ZERO;
+    a[16][24] = V::ZERO;
+    a[16][25] = V::ZERO;
+    a[16][26] = V::ZERO;
+    a[16][27] = V::ZERO;
+    a[16][28] = V::ZERO;
+    a[16][29] = V::ZERO;
+    a[16][30] = V::ZERO;
+    a[16][31] = V::ZERO;
+    a[16][32] = V::ZERO;
+    a[17][24] = V::ZERO;
+    a[17][25] = V::ZERO;
+    a[17][26] = V::ZERO;
+    a[17][27] = V::ZERO;
+    a[17][28] = V::ZERO;
+    a[17][29] = V::ZERO;
+    a[17][30] = V::ZERO;
+    a[17][31] = V::ZERO;
+    a[17][32] = V::ZERO;
+    a[24][27] = V::ZERO;
+    a[24][28] = V::ZERO;
+    a[24][29] = V::ZERO;
+    a[24][30] = V::ZERO;
+    a[24][31] = V::ZERO;
+    a[24][32] = V::ZERO;
+    a[24][33] = V::ZERO;
+    a[24][34] = V::ZERO;
+    a[24][35] = V::ZERO;
+    a[25][27] = V::ZERO;
+    a[25][28] = V::ZERO;
+    a[25][29] = V::ZERO;
+    a[25][30] = V::ZERO;
+    a[25][31] = V::ZERO;
+    a[25][32] = V::ZERO;
+    a[25][33] = V::ZERO;
+    a[25][34] = V::ZERO;
+    a[25][35] = V::ZERO;
+    a[26][27] = V::ZERO;
+    a[26][28] = V::ZERO;
+    a[26][29] = V::ZERO;
+    a[26][30] = V::ZERO;
+    a[26][31] = V::ZERO;
+    a[26][32] = V::ZERO;
+    a[26][33] = V::ZERO;
+    a[26][34] = V::ZERO;
+    a[26][35] = V::ZERO;
+    a[27][24] = V::ZERO;
+    a[27][25] = V::ZERO;
+    a[27][26] = V::ZERO;
+    a[27][30] = V::ZERO;
+    a[27][31] = V::ZERO;
+    a[27][32] = V::ZERO;
+    a[27][33] = V::ZERO;
+    a[27][34] = V::ZERO;
+    a[27][35] = V::ZERO;
+    a[28][24] = V::ZERO;
+    a[28][25] = V::ZERO;
+    a[28][26] = V::ZERO;
+    a[28][30] = V::ZERO;
+    a[28][31] = V::ZERO;
+    a[28][32] = V::ZERO;
+    a[28][33] = V::ZERO;
+    a[28][34] = V::ZERO;
+    a[28][35] = V::ZERO;
+    a[29][24] = V::ZERO;
+    a[29][25] = V::ZERO;
+    a[29][26] = V::ZERO;
+    a[29][30] = V::ZERO;
+    a[29][31] = V::ZERO;
+    a[29][32] = V::ZERO;
+    a[29][33] = V::ZERO;
+    a[29][34] = V::ZERO;
+    a[29][35] = V::ZERO;
+    a[30][24] = V::ZERO;
+    a[30][25] = V::ZERO;
+    a[30][26] = V::ZERO;
+    a[30][27] = V::ZERO;
+    a[30][28] = V::ZERO;
+    a[30][29] = V::ZERO;
+    a[30][33] = V::ZERO;
+    a[30][34] = V::ZERO;
+    a[30][35] = V::ZERO;
+    a[31][24] = V::ZERO;
+    a[31][25] = V::ZERO;
+    a[31][26] = V::ZERO;
+    a[31][27] = V::ZERO;
+    a[31][28] = V::ZERO;
+    a[31][29] = V::ZERO;
+    a[31][33] = V::ZERO;
+    a[31][34] = V::ZERO;
+    a[31][35] = V::ZERO;
+    a[32][24] = V::ZERO;
+    a[32][25] = V::ZERO;
+    a[32][26] = V::ZERO;
+    a[32][27] = V::ZERO;
+    a[32][28] = V::ZERO;
+    a[32][29] = V::ZERO;
+    a[32][33] = V::ZERO;
+    a[32][34] = V::ZERO;
+    a[32][35] = V::ZERO;
+    a[33][24] = V::ZERO;
+    a[33][25] = V::ZERO;
+    a[33][26] = V::ZERO;
+    a[33][27] = V::ZERO;
+    a[33][28] = V::ZERO;
+    a[33][29] = V::ZERO;
+    a[33][30] = V::ZERO;
+    a[33][31] = V::ZERO;
+    a[33][32] = V::ZERO;
+    a[34][24] = V::ZERO;
+    a[34][25] = V::ZERO;
+    a[34][26] = V::ZERO;
+    a[34][27] = V::ZERO;
+    a[34][28] = V::ZERO;
+    a[34][29] = V::ZERO;
+    a[34][30] = V::ZERO;
+    a[34][31] = V::ZERO;
+    a[34][32] = V::ZERO;
+    a[35][24] = V::ZERO;
+    a[35][25] = V::ZERO;
+    a[35][26] = V::ZERO;
+    a[35][27] = V::ZERO;
+    a[35][28] = V::ZERO;
+    a[35][29] = V::ZERO;
+    a[35][30] = V::ZERO;
+    a[35][31] = V::ZERO;
+    a[35][32] = V::ZERO;
+    b[0][18] = V::ZERO;
+    b[0][19] = V::ZERO;
+    b[0][20] = V::ZERO;
+    b[0][21] = V::ZERO;
+    b[0][22] = V::ZERO;
+    b[0][23] = V::ZERO;
+    b[0][25] = V::ZERO;
+    b[0][26] = V::ZERO;
+    b[0][27] = V::ZERO;
+    b[0][28] = V::ZERO;
+    b[0][29] = V::ZERO;
+    b[0][30] = V::ZERO;
+    b[0][31] = V::ZERO;
+    b[0][32] = V::ZERO;
+    b[0][33] = V::ZERO;
+    b[0][34] = V::ZERO;
+    b[0][35] = V::ZERO;
+    b[1][18] = V::ZERO;
+    b[1][19] = V::ZERO;
+    b[1][20] = V::ZERO;
+    b[1][21] = V::ZERO;
+    b[1][22] = V::ZERO;
+    b[1][23] = V::ZERO;
+    b[1][24] = V::ZERO;
+    b[1][26] = V::ZERO;
+    b[1][27] = V::ZERO;
+    b[1][28] = V::ZERO;
+    b[1][29] = V::ZERO;
+    b[1][30] = V::ZERO;
+    b[1][31] = V::ZERO;
+    b[1][32] = V::ZERO;
+    b[1][33] = V::ZERO;
+    b[1][34] = V::ZERO;
+    b[1][35] = V::ZERO;
+    b[2][18] = V::ZERO;
+    b[2][19] = V::ZERO;
+    b[2][20] = V::ZERO;
+    b[2][21] = V::ZERO;
+    b[2][22] = V::ZERO;
+    b[2][23] = V::ZERO;
+    b[2][24] = V::ZERO;
+    b[2][25] = V::ZERO;
+    b[2][27] = V::ZERO;
+    b[2][28] = V::ZERO;
+    b[2][29] = V::ZERO;
+    b[2][30] = V::ZERO;
+    b[2][31] = V::ZERO;
+    b[2][32] = V::ZERO;
+    b[2][33] = V::ZERO;
+    b[2][34] = V::ZERO;
+    b[2][35] = V::ZERO;
+    b[3][18] = V::ZERO;
+    b[3][19] = V::ZERO;
+    b[3][20] = V::ZERO;
+    b[3][21] = V::ZERO;
+    b[3][22] = V::ZERO;
+    b[3][23] = V::ZERO;
+    b[3][24] = V::ZERO;
+    b[3][25] = V::ZERO;
+    b[3][26] = V::ZERO;
+    b[3][28] = V::ZERO;
+    b[3][29] = V::ZERO;
+    b[3][30] = V::ZERO;
+    b[3][31] = V::ZERO;
+    b[3][32] = V::ZERO;
+    b[3][33] = V::ZERO;
+    b[3][34] = V::ZERO;
+    b[3][35] = V::ZERO;
+    b[4][18] = V::ZERO;
+    b[4][19] = V::ZERO;
+    b[4][20] = V::ZERO;
+    b[4][21] = V::ZERO;
+    b[4][22] = V::ZERO;
+    b[4][23] = V::ZERO;
+    b[4][24] = V::ZERO;
+    b[4][25] = V::ZERO;
+    b[4][26] = V::ZERO;
+    b[4][27] = V::ZERO;
+    b[4][29] = V::ZERO;
+    b[4][30] = V::ZERO;
+    b[4][31] = V::ZERO;
+    b[4][32] = V::ZERO;
+    b[4][33] = V::ZERO;
+    b[4][34] = V::ZERO;
+    b[4][35] = V::ZERO;
+    b[5][18] = V::ZERO;
+    b[5][19] = V::ZERO;
+    b[5][20] = V::ZERO;
+    b[5][21] = V::ZERO;
+    b[5][22] = V::ZERO;
+    b[5][23] = V::ZERO;
+    b[5][24] = V::ZERO;
+    b[5][25] = V::ZERO;
+    b[5][26] = V::ZERO;
+    b[5][27] = V::ZERO;
+    b[5][28] = V::ZERO;
+    b[5][30] = V::ZERO;
+    b[5][31] = V::ZERO;
+    b[5][32] = V::ZERO;
+    b[5][33] = V::ZERO;
+    b[5][34] = V::ZERO;
+    b[5][35] = V::ZERO;
+    b[6][18] = V::ZERO;
+    b[6][19] = V::ZERO;
+    b[6][20] = V::ZERO;
+    b[6][21] = V::ZERO;
+    b[6][22] = V::ZERO;
+    b[6][23] = V::ZERO;
+    b[6][24] = V::ZERO;
+    b[6][25] = V::ZERO;
+    b[6][26] = V::ZERO;
+    b[6][27] = V::ZERO;
+    b[6][28] = V::ZERO;
+    b[6][29] = V::ZERO;
+    b[6][31] = V::ZERO;
+    b[6][32] = V::ZERO;
+    b[6][33] = V::ZERO;
+    b[6][34] = V::ZERO;
+    b[6][35] = V::ZERO;
+    b[7][18] = V::ZERO;
+    b[7][19] = V::ZERO;
+    b[7][20] = V::ZERO;
+    b[7][21] = V::ZERO;
+    b[7][22] = V::ZERO;
+    b[7][23] = V::ZERO;
+    b[7][24] = V::ZERO;
+    b[7][25] = V::ZERO;
+    b[7][26] = V::ZERO;
+    b[7][27] = V::ZERO;
+    b[7][28] = V::ZERO;
+    b[7][29] = V::ZERO;
+    b[7][30] = V::ZERO;
+    b[7][32] = V::ZERO;
+    b[7][33] = V::ZERO;
+    b[7][34] = V::ZERO;
+    b[7][35] = V::ZERO;
+    b[8][18] = V::ZERO;
+    b[8][19] = V::ZERO;
+    b[8][20] = V::ZERO;
+    b[8][21] = V::ZERO;
+    b[8][22] = V::ZERO;
+    b[8][23] = V::ZERO;
+    b[8][24] = V::ZERO;
+    b[8][25] = V::ZERO;
+    b[8][26] = V::ZERO;
+    b[8][27] = V::ZERO;
+    b[8][28] = V::ZERO;
+    b[8][29] = V::ZERO;
+    b[8][30] = V::ZERO;
+    b[8][31] = V::ZERO;
+    b[8][33] = V::ZERO;
+    b[8][34] = V::ZERO;
+    b[8][35] = V::ZERO;
+    b[9][18] = V::ZERO;
+    b[9][19] = V::ZERO;
+    b[9][20] = V::ZERO;
+    b[9][21] = V::ZERO;
+    b[9][22] = V::ZERO;
+    b[9][23] = V::ZERO;
+    b[9][24] = V::ZERO;
+    b[9][25] = V::ZERO;
+    b[9][26] = V::ZERO;
+    b[9][27] = V::ZERO;
+    b[9][28] = V::ZERO;
+    b[9][29] = V::ZERO;
+    b[9][30] = V::ZERO;
+    b[9][31] = V::ZERO;
+    b[9][32] = V::ZERO;
+    b[9][34] = V::ZERO;
+    b[9][35] = V::ZERO;
+    b[10][18] = V::ZERO;
+    b[10][19] = V::ZERO;
+    b[10][20] = V::ZERO;
+    b[10][21] = V::ZERO;
+    b[10][22] = V::ZERO;
+    b[10][23] = V::ZERO;
+    b[10][24] = V::ZERO;
+    b[10][25] = V::ZERO;
+    b[10][26] = V::ZERO;
+    b[10][27] = V::ZERO;
+    b[10][28] = V::ZERO;
+    b[10][29] = V::ZERO;
+    b[10][30] = V::ZERO;
+    b[10][31] = V::ZERO;
+    b[10][32] = V::ZERO;
+    b[10][33] = V::ZERO;
+    b[10][35] = V::ZERO;
+    b[11][18] = V::ZERO;
+    b[11][19] = V::ZERO;
+    b[11][20] = V::ZERO;
+    b[11][21] = V::ZERO;
+    b[11][22] = V::ZERO;
+    b[11][23] = V::ZERO;
+    b[11][24] = V::ZERO;
+    b[11][25] = V::ZERO;
+    b[11][26] = V::ZERO;
+    b[11][27] = V::ZERO;
+    b[11][28] = V::ZERO;
+    b[11][29] = V::ZERO;
+    b[11][30] = V::ZERO;
+    b[11][31] = V::ZERO;
+    b[11][32] = V::ZERO;
+    b[11][33] = V::ZERO;
+    b[11][34] = V::ZERO;
+    f_jac_part_0_lanes(x, &sin, &cos, w, a);
+    f_jac_part_1_lanes(x, u, w, xdot, a, fac);
+    f_jac_part_2_lanes(x, w, a);
+    f_jac_part_3_lanes(x, w, a);
+    f_jac_part_4_lanes(x, w, a);
+    f_jac_part_5_lanes(x, w, a);
+    f_jac_part_6_lanes(x, w, a);
+    f_jac_part_7_lanes(x, w, a);
+    f_jac_part_8_lanes(x, w, a);
+    f_jac_part_9_lanes(x, w, a);
+    f_jac_solve_lanes(fac, a, b);
     ::gnms_solver::kernels::lanes::scatter(
         &xdot[..],
         xdots[k0..k0 + 4].iter_mut().map(|o| &mut o[..]),
@@ -47096,8 +47536,23 @@ pub fn f_jac_block<const K: usize>(
     #[cfg(target_arch = "x86_64")]
     if fma_available() {
         let lanes = K / 4 * 4;
-        for k0 in (0..lanes).step_by(4) {
-            unsafe { f_jac_lanes(&xs, &us, &mut xdots, &mut a_s, &mut b_s, k0) };
+        if lanes > 0 {
+            F_JAC_LANES_WORK
+                .with_borrow_mut(|work| {
+                    for k0 in (0..lanes).step_by(4) {
+                        unsafe {
+                            f_jac_lanes(
+                                work,
+                                &xs,
+                                &us,
+                                &mut xdots,
+                                &mut a_s,
+                                &mut b_s,
+                                k0,
+                            )
+                        };
+                    }
+                });
         }
         for k in lanes..K {
             unsafe {
