@@ -191,13 +191,9 @@ fn implicit_euler_from<M: ContinuousModel<NX, NU>, const NX: usize, const NU: us
         if retry > 0 {
             f = m.f_jac(x, u, a, b);
         }
-        *a *= -h;
-        for i in 0..NX {
-            a[(i, i)] += 1.0;
-        }
         *b *= h;
         let mut r = f;
-        if gauss_jordan(a, &mut r, lead) {
+        if gauss_jordan(a, &mut r, lead, Some(h)) {
             return x + r * h;
         }
     }
@@ -596,8 +592,22 @@ fn gauss_jordan_update<const NX: usize, const B: usize, const FMA: bool>(
     col[k0..k0 + B].copy_from_slice(&carried);
 }
 
+/// m := I - h m: the matrix of a backward-Euler step from h and A_c, the same products as
+/// nalgebra's `*m *= -h` (then 1 added on the diagonal), but in the elimination's vector width
+/// (the generic code around it is compiled for the baseline).
+#[inline(always)]
+fn identity_minus<const NX: usize>(m: &mut [[f64; NX]; NX], h: f64) {
+    let minus_h = -h;
+    for (j, c) in m.iter_mut().enumerate() {
+        for v in c.iter_mut() {
+            *v *= minus_h;
+        }
+        c[j] += 1.0;
+    }
+}
+
 /// The compiled variants of [`gauss_jordan_body`], as in [`crate::kernels`]: baseline, AVX2 + FMA and
-/// AVX-512, chosen at run time.
+/// AVX-512, chosen at run time; with `shift` = Some(h), m := I - h m first ([`identity_minus`]).
 macro_rules! gauss_jordan_variant {
     ($name:ident, $fma:literal $(, $feat:literal)?) => {
         $(#[target_feature(enable = $feat)])?
@@ -605,7 +615,11 @@ macro_rules! gauss_jordan_variant {
             m: &mut [[f64; NX]; NX],
             rhs: &mut [[f64; NX]; NU],
             lead: usize,
+            shift: Option<f64>,
         ) -> bool {
+            if let Some(h) = shift {
+                identity_minus(m, h);
+            }
             gauss_jordan_body::<NX, NU, $fma>(m, rhs, lead)
         }
     };
@@ -618,21 +632,22 @@ gauss_jordan_variant!(gauss_jordan_avx512, true, "avx512f,avx2,fma");
 
 /// m := m^-1 and rhs := m^-1 rhs (see [`gauss_jordan_body`]) with the best variant of this CPU, the
 /// first `lead` pivots taken among the first `lead` rows; false when m is singular or, with `lead` > 0,
-/// its leading block is.
+/// its leading block is. With `shift` = Some(h), of I - h m instead of m.
 fn gauss_jordan<const NX: usize, const NU: usize>(
     m: &mut SMatrix<f64, NX, NX>,
     rhs: &mut SMatrix<f64, NX, NU>,
     lead: usize,
+    shift: Option<f64>,
 ) -> bool {
     let (m, rhs) = (&mut m.data.0, &mut rhs.data.0);
     match Isa::detect() {
         // SAFETY: `Isa::detect` returns these only after `is_x86_feature_detected!` confirmed every
         // feature the variant is compiled with.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { gauss_jordan_avx512(m, rhs, lead) },
+        Isa::Avx512 => unsafe { gauss_jordan_avx512(m, rhs, lead, shift) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { gauss_jordan_avx2(m, rhs, lead) },
-        _ => gauss_jordan_baseline(m, rhs, lead),
+        Isa::Avx2 => unsafe { gauss_jordan_avx2(m, rhs, lead, shift) },
+        _ => gauss_jordan_baseline(m, rhs, lead, shift),
     }
 }
 
@@ -715,15 +730,11 @@ impl<M> Integrated<M> {
         factored: bool,
     ) -> bool {
         let dt = self.settings.dt;
-        *a *= -dt;
-        for i in 0..NX {
-            a[(i, i)] += 1.0;
-        }
         *b *= dt;
         if factored {
-            gauss_jordan(a, &mut SMatrix::<f64, NX, 0>::zeros(), lead)
+            gauss_jordan(a, &mut SMatrix::<f64, NX, 0>::zeros(), lead, Some(dt))
         } else {
-            gauss_jordan(a, b, lead)
+            gauss_jordan(a, b, lead, Some(dt))
         }
     }
 
@@ -1217,12 +1228,12 @@ mod tests {
                 SMatrix::from_data(nalgebra::ArrayStorage(*a)),
                 SMatrix::from_data(nalgebra::ArrayStorage(*b)),
             );
-            let ok = gauss_jordan(&mut am, &mut bm, 0);
+            let ok = gauss_jordan(&mut am, &mut bm, 0, None);
             (*a, *b) = (am.data.0, bm.data.0);
             ok
         };
         for (name, (a, b)) in [
-            ("baseline", solve(|a, b| gauss_jordan_baseline(a, b, 0))),
+            ("baseline", solve(|a, b| gauss_jordan_baseline(a, b, 0, None))),
             ("detected", solve(dispatched)),
         ] {
             assert!(
@@ -1364,11 +1375,33 @@ mod tests {
     }
 
     #[test]
+    fn the_shifted_elimination_is_that_of_i_minus_h_a_formed_with_nalgebra_bit_for_bit() {
+        let (m, rhs) = mechanical_system();
+        let h = 4e-3;
+        // An A_c to shift: m read as one, so that I - h A_c has the same structure.
+        for lead in [0, 8] {
+            let (mut a, mut b) = (m, rhs);
+            let mut shifted = -a * h;
+            for i in 0..16 {
+                shifted[(i, i)] += 1.0;
+            }
+            let mut b_ref = b;
+            assert!(gauss_jordan(&mut shifted, &mut b_ref, lead, None));
+            assert!(gauss_jordan(&mut a, &mut b, lead, Some(h)));
+            assert_eq!(
+                (bits(&a.data.0), bits(&b.data.0)),
+                (bits(&shifted.data.0), bits(&b_ref.data.0)),
+                "lead {lead}"
+            );
+        }
+    }
+
+    #[test]
     fn position_rows_first_solve_a_mechanical_system_as_accurately_as_full_pivoting() {
         let (e, rhs) = mechanical_system();
         let residual = |lead| {
             let (mut a, mut b) = (e, rhs);
-            assert!(gauss_jordan(&mut a, &mut b, lead));
+            assert!(gauss_jordan(&mut a, &mut b, lead, None));
             let i = SMatrix::<f64, 16, 16>::identity();
             ((e * a - i).amax(), (e * b - rhs).amax(), a, b)
         };
@@ -1388,9 +1421,9 @@ mod tests {
         e[(0, 0)] = 0.0;
         e[(0, 2)] = 0.0;
         let (mut a, mut b) = (e, rhs);
-        assert!(!gauss_jordan(&mut a, &mut b, 8));
+        assert!(!gauss_jordan(&mut a, &mut b, 8, None));
         let (mut a, mut b) = (e, rhs);
-        assert!(gauss_jordan(&mut a, &mut b, 0));
+        assert!(gauss_jordan(&mut a, &mut b, 0, None));
         let r = (e * a - SMatrix::<f64, 16, 16>::identity()).amax();
         assert!(r < 1e-14 * e.amax() * a.amax(), "residual {r:e}");
     }
@@ -1403,10 +1436,10 @@ mod tests {
             m[(3, j)] = m[(1, j)] + m[(2, j)];
         }
         let (mut a, mut b) = (m, rhs);
-        assert!(!gauss_jordan(&mut a, &mut b, 0));
+        assert!(!gauss_jordan(&mut a, &mut b, 0, None));
         let (mut a, mut b) = (pivoting_system().0, rhs);
         a[(4, 4)] = f64::NAN;
-        assert!(!gauss_jordan(&mut a, &mut b, 0));
+        assert!(!gauss_jordan(&mut a, &mut b, 0, None));
     }
 
     #[test]
