@@ -309,6 +309,11 @@ type Bench = (
     gnms::solver::InitialGuess<NX, NU>,
 );
 
+/// The timed algorithm: iLQR-GNMS(25), with one stage per interval on horizons under 25 stages.
+fn timed_variant(stages: usize) -> Variant {
+    Variant::ilqr_gnms(INTERVALS.min(stages))
+}
+
 /// The solver of `mode` over N stages and its guess; `overlap`: [`Settings::overlap_backward`].
 fn solver(
     stages: usize,
@@ -316,8 +321,7 @@ fn solver(
     threads: usize,
     overlap: bool,
 ) -> Result<Bench, Box<dyn std::error::Error>> {
-    let variant = Variant::ilqr_gnms(INTERVALS.min(stages));
-    solver_of(variant, stages, mode, threads, overlap)
+    solver_of(timed_variant(stages), stages, mode, threads, overlap)
 }
 
 /// [`solver`] with another variant.
@@ -496,7 +500,7 @@ fn repeat(
             .into())
         }
     };
-    let variant = variant.unwrap_or(Variant::ilqr_gnms(INTERVALS.min(stages)));
+    let variant = variant.unwrap_or_else(|| timed_variant(stages));
     let mut b = solver_of(variant, stages, mode, threads, overlap)?;
     b.0.record_timeline(timeline.is_some());
     steady_iteration(&mut b)?;
