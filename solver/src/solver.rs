@@ -1715,16 +1715,13 @@ where
     // Whether the forward sweep has passed every interval of a task.
     let passed =
         |g: &TrialGroup<'_, NX, NU>| g.iter().flatten().all(|t| swept[t.index].get().is_some());
-    // Set when a thread has taken a task from the front while the forward sweep ran.
-    let early = AtomicBool::new(false);
     // Claims tasks in order (preparing the next iteration, whose sweep starts from the last
     // interval, last first), waits (spinning) until the sweep has passed each one, rolls it out.
-    // When preparing, the forward sweep reaches the back task last: until it has, one thread
-    // rolls out the front task (which the sweep has passed first) instead of spinning, and
-    // the sweeping thread takes the back task after the forward sweep if it is still there.
-    // HyQ, N = 125, iLQR-GNMS(25) (timeline, session 12): the other thread had spun through the
-    // whole forward sweep (85-95 us); the front task, one interval, takes about as long, so only
-    // one is taken early (a second would keep this thread from the tasks the sweep needs next).
+    // When preparing, the forward sweep reaches the back task last: until it has, the threads
+    // roll out tasks from the front (which the sweep has passed first) instead of spinning, and
+    // the sweeping thread takes the back task after the forward sweep if it is still there. HyQ,
+    // N = 125, iLQR-GNMS(25) (session 12): the other thread had spun through the whole forward
+    // sweep (85-95 us); now it rolls out one or two of the front intervals in that time.
     let work = || {
         let _left = Count(&left);
         loop {
@@ -1735,11 +1732,7 @@ where
                     match (q.back(), q.front()) {
                         (None, _) => break None,
                         (Some(b), _) if ended || passed(b) => break q.pop_back(),
-                        (_, Some(f))
-                            if q.len() > 1 && passed(f) && !early.swap(true, Ordering::Relaxed) =>
-                        {
-                            break q.pop_front()
-                        }
+                        (_, Some(f)) if q.len() > 1 && passed(f) => break q.pop_front(),
                         _ => {}
                     }
                     drop(q);
