@@ -340,8 +340,11 @@ fn product_blocked<
 ///
 /// - AVX-512 (W = 8, 32 registers): 24 x 4 (12 accumulators, 3 loads and 4 broadcasts per 12
 ///   full-width FMAs) wherever rows come in 24s. Row counts that leave 12 (36 = 24 + 12) run
-///   their last 12 rows in 12 x 8 blocks (zmm + ymm per column, 16 accumulators): as 12 x 8
-///   throughout, a 36 x 36 x 36 product took 1.74 us, split 1.42 us (back to back, one process).
+///   their last 12 rows in 12 x 4 blocks (zmm + ymm per column): as 12 x 8 throughout, a 36 x 36
+///   x 36 product took 1.74 us, split 1.42 us (back to back, one process). The split's 12 x 8
+///   tail kept one of its 16 accumulators on the stack (a load, FMA and store per k, in every
+///   product with 36 rows); 12 x 4 keeps all in registers: the HyQ-sized stage 0.5-1.8 % faster
+///   (six rounds of 3000 alternated 16-stage sweeps, one process, session 12).
 ///   Symmetric products use 24 x 4 with the triangle rounded to whole zmm rows (8), which measured
 ///   faster than 12 x 8 blocks on a 4-row rounding. Blocks with more than about 100 accumulator
 ///   entries (36 x 4, 12 x 12) are not fully unrolled by LLVM and fall back to scalar code in
@@ -372,7 +375,7 @@ fn product_t<const M: usize, const N: usize, const W: usize, const FMA: bool>(
         if M > 24 && !M.is_multiple_of(24) && !upper {
             let split = M / 24 * 24;
             product_blocked::<M, N, 24, 4, FMA>(t, c, accum, false, 8, (0, split));
-            product_blocked::<M, N, 12, 8, FMA>(t, c, accum, false, 4, (split, M));
+            product_blocked::<M, N, 12, 4, FMA>(t, c, accum, false, 4, (split, M));
         } else if M < 24 && M.is_multiple_of(12) {
             product_blocked::<M, N, 12, 8, FMA>(t, c, accum, upper, 4, all)
         } else {
