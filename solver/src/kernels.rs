@@ -343,7 +343,7 @@ fn product_blocked<
 ///   their last 12 rows in 12 x 4 blocks (zmm + ymm per column): as 12 x 8 throughout, a 36 x 36
 ///   x 36 product took 1.74 us, split 1.42 us (back to back, one process). The split's 12 x 8
 ///   tail kept one of its 16 accumulators on the stack (a load, FMA and store per k, in every
-///   product with 36 rows); 12 x 4 keeps all in registers: the HyQ-sized stage 0.5-1.8 % faster
+///   product with 36 rows); 12 x 4 keeps all in registers: the HyQ-sized stage 0.3-1.8 % faster
 ///   (six rounds of 3000 alternated 16-stage sweeps, one process, session 12).
 ///   Symmetric products use 24 x 4 with the triangle rounded to whole zmm rows (8), which measured
 ///   faster than 12 x 8 blocks on a 4-row rounding. Blocks with more than about 100 accumulator
