@@ -978,6 +978,10 @@ pub struct StageInput<'a, const NX: usize, const NU: usize> {
     pub d: &'a SVector<f64, NX>,
     pub cost: &'a StageQuadratic<NX, NU>,
     pub hess: &'a StageHessian<NX, NU>,
+    /// Whether `hess.hess_xx` is exactly symmetric, so that sym(Q) is Q and the stage skips
+    /// completing it (a caller that knows it checks once per sweep, e.g. for a shared Hessian);
+    /// with `false` the stage symmetrises Q itself, which is right for any Q.
+    pub hess_xx_symmetric: bool,
     /// S_{n+1}; must be symmetric (every S_n the sweep produces is; S_N is the terminal Hessian).
     pub s_next: &'a SMatrix<f64, NX, NX>,
     /// s_{n+1}.
@@ -1025,6 +1029,10 @@ pub struct NonFiniteH;
 /// Y is mirrored only on the trailing block Y G reads, only G's non-zero rows are transposed, and
 /// the AVX-512 variant transposes and mirrors in register tiles (`tiles`), where LLVM's loops were
 /// gathers: 5.61-5.65 against 6.11-6.16 us per stage (same sweep, one binary, alternated).
+/// A Q flagged exactly symmetric (`hess_xx_symmetric`: HyQ's shared tracking Hessian) is only
+/// mirrored, its completion to sym(Q) skipped: 5.96-6.20 against 6.31-6.34 us per stage (16-stage
+/// sweeps of the B = A G form in one process, min of 3000 per round, six alternated rounds,
+/// 2026-12-14).
 #[inline(always)]
 fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>(
     work: &mut StageWork<NX, NU>,
@@ -1116,8 +1124,8 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     let l: [f64; NU] = core::array::from_fn(|i| l[i][0]);
 
     // S = Q + A'PA - Zn Zn' (- tau L'L) on the upper triangle in one pass over S (Q's block is
-    // the accumulators' start), then sym(Q) completed and mirrored in one pass over the strided
-    // entries.
+    // the accumulators' start), then sym(Q) completed (unless Q is known symmetric) and mirrored
+    // in one pass over the strided entries.
     let q = &ch.hess_xx.data.0;
     let svo = &mut out.sv.data.0[0];
     *svo = c.q_x.data.0[0];
@@ -1146,7 +1154,11 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
         product::<NX, NU, NX, W, FMA>(&lt_tau.0, &Transposed(&lt.0), s, Accum::Sub, true);
         gemv::<NX, NU, FMA>(&lt_tau.0, &l, svo, Accum::Sub);
     }
-    sym_mirror_upper::<W, NX>(s, q);
+    if inp.hess_xx_symmetric {
+        mirror_upper::<W, NX>(s, 0);
+    } else {
+        sym_mirror_upper::<W, NX>(s, q);
+    }
 
     out.ff.data.0[0] = l;
     transpose_rows_into::<W, NX, NU>(&lt.0, &mut out.gain.data.0, 0);

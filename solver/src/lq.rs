@@ -41,6 +41,16 @@ impl<const NX: usize, const NU: usize> StageHessians<NX, NU> {
         }
     }
 
+    /// Whether every stage's Q (`hess_xx`) is exactly symmetric as far as one check can tell: a
+    /// shared Hessian is compared with its transpose (once per sweep, against a symmetrisation per
+    /// stage); per-stage Hessians answer `false`, and each stage then symmetrises its own.
+    pub fn xx_symmetric(&self) -> bool {
+        match self {
+            StageHessians::Shared(h) => h.hess_xx == h.hess_xx.transpose(),
+            StageHessians::PerStage(_) => false,
+        }
+    }
+
     /// The Hessian of stage `n`, to write (shared: that of every stage).
     pub fn at_mut(&mut self, n: usize) -> &mut StageHessian<NX, NU> {
         match self {
@@ -184,6 +194,7 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
     backward_terminal(p, sol);
     // One set of stage temporaries for the whole sweep (zeroed once, not per stage).
     let mut work = StageWork::<NX, NU>::default();
+    let hess_xx_symmetric = p.hessian.xx_symmetric();
     for n in (0..p.stages()).rev() {
         let models = StageModels {
             a: &p.a[n],
@@ -192,6 +203,7 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
             d: &p.d[n],
             cost: &p.stage[n],
             hess: p.hessian.at(n),
+            hess_xx_symmetric,
         };
         sweep_stage(&mut work, models, sol, n)?;
     }
@@ -227,6 +239,8 @@ pub struct StageModels<'a, const NX: usize, const NU: usize> {
     pub d: &'a SVector<f64, NX>,
     pub cost: &'a StageQuadratic<NX, NU>,
     pub hess: &'a StageHessian<NX, NU>,
+    /// `hess.hess_xx` is exactly symmetric (see [`StageInput::hess_xx_symmetric`]).
+    pub hess_xx_symmetric: bool,
 }
 
 /// One step of the backward sweep: S_n, s_n, the gain and feedforward of stage `n` from its models
@@ -246,6 +260,7 @@ pub fn sweep_stage<const NX: usize, const NU: usize>(
         d: models.d,
         cost: models.cost,
         hess: models.hess,
+        hess_xx_symmetric: models.hess_xx_symmetric,
         s_next: &hess_next[0],
         sv_next: &grad_next[0],
     };

@@ -300,6 +300,7 @@ fn stage_input<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>) -> Stage
         d: &p.d[0],
         cost: &p.stage[0],
         hess: p.hessian.at(0),
+        hess_xx_symmetric: false,
         s_next: &p.terminal.hess_xx,
         sv_next: &p.terminal.q_x,
     }
@@ -460,6 +461,68 @@ fn a_reused_stage_workspace_gives_the_result_of_a_fresh_one() {
             }
         }
     }
+}
+
+#[test]
+fn a_q_flagged_symmetric_gives_the_unflagged_stage_bit_for_bit() {
+    // With Q exactly symmetric, sym(Q) is Q: skipping its completion changes no bit.
+    let mut rng = Rng(31);
+    for zero in [0, 18] {
+        let mut p = with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), zero);
+        let q = p.hessian.at(0).hess_xx;
+        assert_eq!(q, q.transpose(), "the test needs a symmetric Q");
+        for through in [false, true] {
+            p.b_through_a[0] = through;
+            let plain = stage_input(&p);
+            let flagged = StageInput {
+                hess_xx_symmetric: true,
+                ..plain
+            };
+            for isa in VARIANTS {
+                let (want, got) = (run_stage(isa, &plain, None), run_stage(isa, &flagged, None));
+                assert_eq!(got, want, "{isa:?}, B = A G {through}, {zero} zero rows");
+            }
+        }
+    }
+}
+
+#[test]
+fn only_an_exactly_symmetric_shared_q_skips_the_symmetrisation() {
+    let mut rng = Rng(37);
+    let mut p = LqProblem::<7, 3>::zeros_with(5, true);
+    for n in 0..5 {
+        (p.a[n], p.b[n], p.d[n]) = (rng.mat(), rng.mat(), rng.mat());
+        (p.stage[n].q_x, p.stage[n].q_u) = (rng.mat(), rng.mat());
+    }
+    let h = p.hessian.at_mut(0);
+    (h.hess_xx, h.hess_uu, h.hess_ux) = (rng.spd(), rng.spd(), rng.mat());
+    p.terminal.hess_xx = rng.spd();
+    assert!(p.hessian.xx_symmetric());
+    assert!(
+        !LqProblem::<7, 3>::zeros(5).hessian.xx_symmetric(),
+        "per stage: never"
+    );
+    // One entry off: the sweep must see sym(Q), as with Q's symmetric part written out.
+    let mut skew = p.clone();
+    skew.hessian.at_mut(0).hess_xx[(1, 4)] += 0.5;
+    assert!(!skew.hessian.xx_symmetric());
+    let mut halved = skew.clone();
+    let q = halved.hessian.at(0).hess_xx;
+    halved.hessian.at_mut(0).hess_xx = (q + q.transpose()) * 0.5;
+    let sweep = |p: &LqProblem<7, 3>| {
+        let mut sol = crate::lq::LqSolution::zeros(5);
+        crate::lq::backward_sweep(p, &mut sol).unwrap();
+        sol
+    };
+    let (got, want) = (sweep(&skew), sweep(&halved));
+    for n in 0..5 {
+        assert_close(&got.value_hess[n], &want.value_hess[n], &format!("S_{n}"));
+        assert_close(&got.gain[n], &want.gain[n], &format!("L_{n}"));
+    }
+    assert!(
+        (got.value_hess[0] - sweep(&p).value_hess[0]).amax() > 1e-6,
+        "the skew counts"
+    );
 }
 
 proptest! {
