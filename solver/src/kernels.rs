@@ -1205,6 +1205,16 @@ macro_rules! variant {
             }
 
             $(#[target_feature(enable = $feat)])?
+            pub(super) fn forward<const NX: usize, const NU: usize>(
+                m: &ForwardModels<'_, NX, NU>,
+                dx: &[f64; NX],
+                du: &mut [f64; NU],
+                next: &mut [f64; NX],
+            ) {
+                forward_body::<NX, NU, $fma>(m, dx, du, next)
+            }
+
+            $(#[target_feature(enable = $feat)])?
             pub(super) fn gemv_t_v<const M: usize, const N: usize>(
                 a: &[[f64; M]; N],
                 x: &[f64; M],
@@ -1372,6 +1382,53 @@ pub fn mul_vec<const M: usize, const N: usize>(
 ) {
     let (a, x, y) = (&a.data.0, &x.data.0[0], &mut y.data.0[0]);
     dispatch!(Isa::detect(), gemv_v(a, x, y, accum))
+}
+
+/// What one stage of the linear forward sweep reads besides dx_n: A_n, B_n (or G_n with B_n =
+/// A_n G_n when `b_through_a`), d_n and the policy's feedforward l_n and gain L_n.
+pub struct ForwardModels<'a, const NX: usize, const NU: usize> {
+    pub a: &'a SMatrix<f64, NX, NX>,
+    pub b: &'a SMatrix<f64, NX, NU>,
+    pub b_through_a: bool,
+    pub d: &'a SVector<f64, NX>,
+    pub ff: &'a SVector<f64, NU>,
+    pub gain: &'a SMatrix<f64, NU, NX>,
+}
+
+/// du = l + L dx and dx' = A (dx + G du) + d (B = A G) or A dx + B du + d: one stage of the forward
+/// sweep (eqs. 14-15 in increments) in one call of the CPU's variant, the three products those of
+/// [`mul_vec`] (the same bits), written in place: one dispatched call instead of three and no copies
+/// of the results, 0.34 against 0.39 us per stage with the data in L2 (30 stages, HyQ's sizes,
+/// 2026-12-14). At N = 125 the sweep streams 17 kB per stage from beyond L2 and takes about 0.6 us
+/// per stage either way; software prefetching of a later stage's data made that slower.
+pub fn forward_step<const NX: usize, const NU: usize>(
+    m: &ForwardModels<'_, NX, NU>,
+    dx: &SVector<f64, NX>,
+    du: &mut SVector<f64, NU>,
+    next: &mut SVector<f64, NX>,
+) {
+    let (dx, du, next) = (&dx.data.0[0], &mut du.data.0[0], &mut next.data.0[0]);
+    dispatch!(Isa::detect(), forward(m, dx, du, next))
+}
+
+#[inline(always)]
+fn forward_body<const NX: usize, const NU: usize, const FMA: bool>(
+    m: &ForwardModels<'_, NX, NU>,
+    dx: &[f64; NX],
+    du: &mut [f64; NU],
+    next: &mut [f64; NX],
+) {
+    *du = m.ff.data.0[0];
+    gemv::<NU, NX, FMA>(&m.gain.data.0, dx, du, Accum::Add);
+    *next = m.d.data.0[0];
+    if m.b_through_a {
+        let mut y = *dx;
+        gemv::<NX, NU, FMA>(&m.b.data.0, du, &mut y, Accum::Add);
+        gemv::<NX, NX, FMA>(&m.a.data.0, &y, next, Accum::Add);
+    } else {
+        gemv::<NX, NX, FMA>(&m.a.data.0, dx, next, Accum::Add);
+        gemv::<NX, NU, FMA>(&m.b.data.0, du, next, Accum::Add);
+    }
 }
 
 /// y = A^T x, as dot products of the columns of A with x.

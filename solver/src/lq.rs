@@ -5,7 +5,9 @@
 //! that large states (NX = 36, NU = 12) live on the heap and the sweeps allocate nothing.
 
 use crate::cost::{StageHessian, StageQuadratic, TerminalQuadratic};
-use crate::kernels::{mul_vec, riccati_stage_in, Accum, StageInput, StageOutput, StageWork};
+use crate::kernels::{
+    forward_step, riccati_stage_in, ForwardModels, StageInput, StageOutput, StageWork,
+};
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 /// Data of the LQ subproblem: min sum_n l_n(dx_n, du_n) + l_N(dx_N) subject to
@@ -283,14 +285,22 @@ pub fn forward_sweep<const NX: usize, const NU: usize>(
 ) {
     sol.dx[0].fill(0.0);
     for n in 0..p.stages() {
-        let (du, next) = forward_stage(p, &sol.ff[n], &sol.gain[n], n, &sol.dx[n]);
-        sol.dx[n + 1] = next;
-        sol.du[n] = du;
+        let (dx, next) = sol.dx.split_at_mut(n + 1);
+        forward_stage(
+            p,
+            &sol.ff[n],
+            &sol.gain[n],
+            n,
+            &dx[n],
+            &mut sol.du[n],
+            &mut next[0],
+        );
     }
 }
 
 /// Stage n of [`forward_sweep`]: du_n = l_n + L_n dx_n and dx_{n+1} = A_n dx_n + B_n du_n + d_n, or
-/// A_n (dx_n + G_n du_n) + d_n where B_n = A_n G_n (the same count of multiply-adds, B_n not formed).
+/// A_n (dx_n + G_n du_n) + d_n where B_n = A_n G_n (the same count of multiply-adds, B_n not formed),
+/// into `du` and `next` ([`crate::kernels::forward_step`]).
 #[inline]
 pub(crate) fn forward_stage<const NX: usize, const NU: usize>(
     p: &LqProblem<NX, NU>,
@@ -298,18 +308,16 @@ pub(crate) fn forward_stage<const NX: usize, const NU: usize>(
     gain: &SMatrix<f64, NU, NX>,
     n: usize,
     dx: &SVector<f64, NX>,
-) -> (SVector<f64, NU>, SVector<f64, NX>) {
-    // The kernels' products read the matrices in place (`p.a[n] * dx` would copy A_n first).
-    let mut du = *ff;
-    mul_vec(gain, dx, &mut du, Accum::Add);
-    let mut next = p.d[n];
-    if p.b_through_a[n] {
-        let mut y = *dx;
-        mul_vec(&p.b[n], &du, &mut y, Accum::Add);
-        mul_vec(&p.a[n], &y, &mut next, Accum::Add);
-    } else {
-        mul_vec(&p.a[n], dx, &mut next, Accum::Add);
-        mul_vec(&p.b[n], &du, &mut next, Accum::Add);
-    }
-    (du, next)
+    du: &mut SVector<f64, NU>,
+    next: &mut SVector<f64, NX>,
+) {
+    let models = ForwardModels {
+        a: &p.a[n],
+        b: &p.b[n],
+        b_through_a: p.b_through_a[n],
+        d: &p.d[n],
+        ff,
+        gain,
+    };
+    forward_step(&models, dx, du, next);
 }

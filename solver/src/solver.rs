@@ -1523,7 +1523,7 @@ where
             let s = p.start(i);
             for (j, (dx, du)) in dxs.iter_mut().zip(dus.iter_mut()).enumerate() {
                 *dx = dx_n;
-                (*du, dx_n) = forward_stage(lq, &ff[s + j], &gain[s + j], s + j, &dx_n);
+                forward_stage(lq, &ff[s + j], &gain[s + j], s + j, dx, du, &mut dx_n);
             }
             let slice: SweptInterval<'_, NX, NU> = (dxs, dus);
             // Only fails if already set, which nothing else does.

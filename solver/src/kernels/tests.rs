@@ -464,6 +464,43 @@ fn a_reused_stage_workspace_gives_the_result_of_a_fresh_one() {
 }
 
 #[test]
+fn the_forward_step_is_its_three_products_bit_for_bit_in_both_forms() {
+    let mut rng = Rng(41);
+    let (a, b): (SMatrix<f64, 36, 36>, SMatrix<f64, 36, 12>) = (rng.mat(), rng.mat());
+    let (gain, ff): (SMatrix<f64, 12, 36>, SVector<f64, 12>) = (rng.mat(), rng.mat());
+    let (d, dx): (SVector<f64, 36>, SVector<f64, 36>) = (rng.mat(), rng.mat());
+    for b_through_a in [false, true] {
+        let m = ForwardModels {
+            a: &a,
+            b: &b,
+            b_through_a,
+            d: &d,
+            ff: &ff,
+            gain: &gain,
+        };
+        let (mut du, mut next) = (SVector::zeros(), SVector::zeros());
+        forward_step(&m, &dx, &mut du, &mut next);
+        let mut want_du = ff;
+        mul_vec(&gain, &dx, &mut want_du, Accum::Add);
+        let mut want = d;
+        if b_through_a {
+            let mut y = dx;
+            mul_vec(&b, &want_du, &mut y, Accum::Add);
+            mul_vec(&a, &y, &mut want, Accum::Add);
+        } else {
+            mul_vec(&a, &dx, &mut want, Accum::Add);
+            mul_vec(&b, &want_du, &mut want, Accum::Add);
+        }
+        assert_eq!((du, next), (want_du, want), "B = A G {b_through_a}");
+        // And against nalgebra's operators, to round-off.
+        let bn = if b_through_a { a * b } else { b };
+        let du_ref = ff + gain * dx;
+        assert_close(&du, &du_ref, "du");
+        assert_close(&next, &(a * dx + bn * du_ref + d), "dx'");
+    }
+}
+
+#[test]
 fn a_q_flagged_symmetric_gives_the_unflagged_stage_bit_for_bit() {
     // With Q exactly symmetric, sym(Q) is Q: skipping its completion changes no bit.
     let mut rng = Rng(31);
