@@ -103,7 +103,8 @@ def main():
     times = dict(forward=a.forward, single=a.single, group=a.group, sweep=a.sweep,
                  pair=a.pair, triple=a.triple)
     m = a.intervals
-    groups = m // 4 - 1
+    # `lane_groups` on two threads: count % 4 singles, and one group of four broken into singles.
+    groups = max(m // 4 - 1, 0)
     solver = [1] * (m - 4 * groups) + [4] * groups
     parts = [1, 4] + ([2] if a.pair else []) + ([3] if a.triple else [])
     ranked = sorted((simulate(s, **times), s) for s in layouts(m, parts))
