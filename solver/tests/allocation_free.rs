@@ -1,7 +1,8 @@
 //! What the hot paths allocate once their storage exists (issue 6's target 3, and the README):
 //! the Riccati sweeps of an LQ problem at HyQ's sizes nothing; an iteration of the solver on one
 //! thread no per-stage storage, only a few lists of its tasks (references into the workspace), as
-//! many for 48 stages as for 12. A counting global allocator counts the allocations of the
+//! many for 48 stages as for 12; the NMPC loop's cycle likewise, its feedback phase included. A
+//! counting global allocator counts the allocations of the
 //! measuring thread only, so tests running beside it on other threads do not disturb the count.
 
 mod common;
@@ -9,8 +10,8 @@ mod common;
 use common::{random_lq, LinearModel, Rng};
 use gnms_solver::lq::{backward_sweep, forward_sweep, LqSolution};
 use gnms_solver::{
-    InitialGuess, Integrated, IntegratorSettings, LineSearch, Problem, QuadraticTrackingCost,
-    Scheme, Sensitivity, Settings, Solver, Variant,
+    InitialGuess, Integrated, IntegratorSettings, LineSearch, Nmpc, NmpcSettings, Problem,
+    QuadraticTrackingCost, Scheme, Sensitivity, Settings, Solver, Stationary, Variant,
 };
 use nalgebra::{SMatrix, SVector};
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -176,4 +177,82 @@ fn solver_iterations_allocate_no_per_stage_storage() {
         );
         assert!(*a <= 12, "{what}: {a} allocations per iteration");
     }
+}
+
+/// Allocations per NMPC cycle (shift, preparation, feedback) on one thread, and in the feedback
+/// phase alone, after a first cycle, for HyQ's sizes with the implicit Euler of the benchmarks.
+fn per_cycle(stages: usize) -> (usize, usize) {
+    const NX: usize = 36;
+    const NU: usize = 12;
+    let dt = 0.004;
+    let mut rng = Rng(13);
+    let model = LinearModel::<NX, NU> {
+        a: rng.matrix::<NX, NX>(0.5) - SMatrix::identity() * 2.0,
+        b: rng.matrix(1.0),
+    };
+    let integrator = IntegratorSettings {
+        scheme: Scheme::LinearImplicitEuler,
+        substeps: 1,
+        dt,
+        sensitivity: Sensitivity::BackwardEulerApprox,
+    };
+    let cost = QuadraticTrackingCost::<NX, NU>::time_invariant(
+        stages,
+        dt,
+        SVector::zeros(),
+        SVector::zeros(),
+        SMatrix::identity(),
+        SMatrix::identity() * 0.1,
+        SVector::zeros(),
+        SMatrix::identity() * 10.0,
+    )
+    .unwrap();
+    let problem = Problem {
+        dynamics: Integrated::new(model, integrator).unwrap(),
+        cost: Stationary(cost),
+        x0: SVector::zeros(),
+        stages,
+    };
+    let settings = NmpcSettings {
+        variant: Variant::ilqr_gnms(3),
+        iterations_per_cycle: 2,
+        step: 1.0,
+        threads: 1,
+    };
+    let mut mpc = Nmpc::new(problem, settings).unwrap();
+    let x0: SVector<f64, NX> = rng.matrix(1.0);
+    mpc.warm_start(&InitialGuess {
+        x: vec![x0; stages + 1],
+        u: vec![SVector::zeros(); stages],
+        feedback: None,
+    })
+    .unwrap();
+    // One cycle: the allocations of its shift and preparation, and of its feedback phase.
+    let cycle = |mpc: &mut Nmpc<_, _, NX, NU>, shift: usize| {
+        let prepare = allocations(|| {
+            mpc.shift(shift).unwrap();
+            mpc.prepare().unwrap();
+        });
+        let feedback = allocations(|| {
+            mpc.feedback(&x0).unwrap();
+        });
+        (prepare, feedback)
+    };
+    cycle(&mut mpc, 0);
+    let (mut prepare, mut feedback) = (0, 0);
+    for _ in 0..3 {
+        let (p, f) = cycle(&mut mpc, 1);
+        (prepare, feedback) = (prepare + p, feedback + f);
+    }
+    ((prepare + feedback) / 3, feedback / 3)
+}
+
+#[test]
+fn nmpc_cycles_allocate_no_per_stage_storage() {
+    let (short, long) = (per_cycle(12), per_cycle(48));
+    assert_eq!(
+        short, long,
+        "allocations per cycle and per feedback phase, 12 and 48 stages"
+    );
+    assert!(short.0 <= 24, "{} allocations per cycle", short.0);
 }
