@@ -14,7 +14,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-/// The system allocator, counting on threads that armed [`COUNT`].
+/// The system allocator, counting on threads that armed [`COUNT`], and on all of them while
+/// [`EVERYWHERE`] is set.
 struct Counting;
 
 thread_local! {
@@ -60,7 +61,7 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
 
-/// How many allocations `f` made on this thread.
+/// How many allocations `f` made on this thread (not nested: an inner call ends the count).
 pub fn allocations(f: impl FnOnce()) -> usize {
     COUNT.with(|c| c.set(Some(0)));
     f();
