@@ -24,7 +24,7 @@
 //! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
 
 use crate::dynamics::{factored_one_by_one, lanes_one_by_one, ContinuousModel, DiscreteDynamics};
-use crate::kernels::{madd, mul_nn, Accum, Isa};
+use crate::kernels::{add_scaled_plus, madd, mul_nn, rk4_final, scaled_plus, Accum, Isa};
 use nalgebra::{SMatrix, SVector};
 
 /// The explicit one-step scheme used for each sub-step.
@@ -240,29 +240,6 @@ fn substep_sens_lockstep<
     let mut k = [SVector::<f64, NX>::zeros(); L];
     let mut a = [SMatrix::<f64, NX, NX>::zeros(); L];
     let mut b = [SMatrix::<f64, NX, NU>::zeros(); L];
-    // On the first sub-step Phi_x = I and Phi_u = 0, so the first stage derivatives are A_c and B_c
-    // themselves: skipping those two products saves a quarter of the RK4 sensitivity work (and gives
-    // the same numbers, since A I = A and A 0 + B = B exactly).
-    let first_stage = |a: &SMatrix<f64, NX, NX>,
-                       b: &SMatrix<f64, NX, NU>,
-                       px: &SMatrix<f64, NX, NX>,
-                       pu: &SMatrix<f64, NX, NU>| {
-        if first {
-            (*a, *b)
-        } else {
-            (prod_x(a, px), prod_u(a, pu, b))
-        }
-    };
-    let stage_point = |yx: &mut SMatrix<f64, NX, NX>,
-                       yu: &mut SMatrix<f64, NX, NU>,
-                       c: f64,
-                       px: &SMatrix<f64, NX, NX>,
-                       pu: &SMatrix<f64, NX, NU>| {
-        *yx *= c;
-        *yx += px;
-        *yu *= c;
-        *yu += pu;
-    };
     match scheme {
         Scheme::LinearImplicitEuler => {
             unreachable!("`Integrated::new` rejects exact sensitivities of the implicit Euler")
@@ -270,76 +247,135 @@ fn substep_sens_lockstep<
         Scheme::Euler => {
             m.f_jac_block(&x[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
             for i in 0..n {
-                let (dkx, dku) = first_stage(&a[i], &b[i], &phi_x[i], &phi_u[i]);
+                // On the first sub-step Phi_x = I and Phi_u = 0: the stage derivatives are A_c
+                // and B_c themselves (A I = A and A 0 + B = B exactly).
+                let (dkx, dku) = if first {
+                    (a[i], b[i])
+                } else {
+                    (prod_x(&a[i], &phi_x[i]), prod_u(&a[i], &phi_u[i], &b[i]))
+                };
                 phi_x[i] += dkx * h;
                 phi_u[i] += dku * h;
                 x[i] += k[i] * h;
             }
         }
         Scheme::Rk4 => {
-            // The matrix recursions run in place on a few stack matrices per state instead of a
-            // fresh temporary per operator (at 36x48 those copies cost as much as a third of the
-            // products): the stage point of the sensitivities (y), the accumulated k2 + k3 (acc)
-            // and k1 (kept for the final sum). Every entry sees the same operations in the same
-            // order as Phi + (k1 + (k2 + k3) 2 + k4) h/6 with the stage points Phi + c h k_i, so the
+            // Each stage derivative's product goes into its own matrix (k1; k2, to which k3 is
+            // added, in acc; k3, then k4), and the elementwise steps around it run in one fused pass
+            // each ([`kernels::scaled_plus`] and its kin): as nalgebra operators on values,
+            // compiled for the baseline, the stage points, sums and copies were about a fifth of
+            // an RK4 iteration. Every entry sees the same operations in the same order as
+            // Phi + (k1 + (k2 + k3) 2 + k4) h/6 with the stage points Phi + c h k_i, so the
             // results are bit for bit those of the operator form.
             let mut yx = [SMatrix::<f64, NX, NX>::zeros(); L];
             let mut yu = [SMatrix::<f64, NX, NU>::zeros(); L];
             let mut acc_x = [SMatrix::<f64, NX, NX>::zeros(); L];
             let mut acc_u = [SMatrix::<f64, NX, NU>::zeros(); L];
-            let mut k1x = [SMatrix::<f64, NX, NX>::zeros(); L];
-            let mut k1u = [SMatrix::<f64, NX, NU>::zeros(); L];
+            let mut k3x = [SMatrix::<f64, NX, NX>::zeros(); L];
+            let mut k3u = [SMatrix::<f64, NX, NU>::zeros(); L];
             let mut ks = [[SVector::<f64, NX>::zeros(); L]; 3];
             let mut y = [SVector::<f64, NX>::zeros(); L];
             m.f_jac_block(&x[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
+            // k1 of the sensitivities: A_c, B_c themselves on the first sub-step (see Euler),
+            // kept in a and b, whose next f_jac then goes to a second pair of matrices.
+            let (mut a2, mut b2, mut own_x, mut own_u);
+            let (k1x, k1u, a, b) = if first {
+                a2 = [SMatrix::<f64, NX, NX>::zeros(); L];
+                b2 = [SMatrix::<f64, NX, NU>::zeros(); L];
+                (&a, &b, &mut a2, &mut b2)
+            } else {
+                own_x = [SMatrix::<f64, NX, NX>::zeros(); L];
+                own_u = [SMatrix::<f64, NX, NU>::zeros(); L];
+                for i in 0..n {
+                    prod_x_into(&a[i], &phi_x[i], &mut own_x[i]);
+                    prod_u_into(&a[i], &phi_u[i], &b[i], &mut own_u[i]);
+                }
+                (&own_x, &own_u, &mut a, &mut b)
+            };
             for i in 0..n {
-                (k1x[i], k1u[i]) = first_stage(&a[i], &b[i], &phi_x[i], &phi_u[i]);
-                (yx[i], yu[i]) = (k1x[i], k1u[i]);
-                stage_point(&mut yx[i], &mut yu[i], 0.5 * h, &phi_x[i], &phi_u[i]);
+                point(&mut yx[i], &k1x[i], 0.5 * h, &phi_x[i]);
+                point(&mut yu[i], &k1u[i], 0.5 * h, &phi_u[i]);
                 ks[0][i] = k[i];
                 y[i] = x[i] + k[i] * (0.5 * h);
             }
             m.f_jac_block(&y[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
             for i in 0..n {
-                acc_x[i] = prod_x(&a[i], &yx[i]);
-                acc_u[i] = prod_u(&a[i], &yu[i], &b[i]);
-                yx[i].copy_from(&acc_x[i]);
-                yu[i].copy_from(&acc_u[i]);
-                stage_point(&mut yx[i], &mut yu[i], 0.5 * h, &phi_x[i], &phi_u[i]);
+                prod_x_into(&a[i], &yx[i], &mut acc_x[i]);
+                prod_u_into(&a[i], &yu[i], &b[i], &mut acc_u[i]);
+                point(&mut yx[i], &acc_x[i], 0.5 * h, &phi_x[i]);
+                point(&mut yu[i], &acc_u[i], 0.5 * h, &phi_u[i]);
                 ks[1][i] = k[i];
                 y[i] = x[i] + k[i] * (0.5 * h);
             }
             m.f_jac_block(&y[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
             for i in 0..n {
-                // k3's sensitivities replace the stage point once read.
-                let (k3x, k3u) = (prod_x(&a[i], &yx[i]), prod_u(&a[i], &yu[i], &b[i]));
-                acc_x[i] += &k3x;
-                acc_u[i] += &k3u;
-                (yx[i], yu[i]) = (k3x, k3u);
-                stage_point(&mut yx[i], &mut yu[i], h, &phi_x[i], &phi_u[i]);
+                prod_x_into(&a[i], &yx[i], &mut k3x[i]);
+                prod_u_into(&a[i], &yu[i], &b[i], &mut k3u[i]);
+                add_point(&mut acc_x[i], &mut yx[i], &k3x[i], h, &phi_x[i]);
+                add_point(&mut acc_u[i], &mut yu[i], &k3u[i], h, &phi_u[i]);
                 ks[2][i] = k[i];
                 y[i] = x[i] + k[i] * h;
             }
             m.f_jac_block(&y[..n], &u[..n], &mut k[..n], &mut a[..n], &mut b[..n]);
             let w = h / 6.0;
             for i in 0..n {
-                let k4x = prod_x(&a[i], &yx[i]);
-                let k4u = prod_u(&a[i], &yu[i], &b[i]);
-                acc_x[i] *= 2.0;
-                acc_x[i] += &k1x[i];
-                acc_x[i] += &k4x;
-                acc_x[i] *= w;
-                phi_x[i] += &acc_x[i];
-                acc_u[i] *= 2.0;
-                acc_u[i] += &k1u[i];
-                acc_u[i] += &k4u;
-                acc_u[i] *= w;
-                phi_u[i] += &acc_u[i];
+                // k4 into k3's matrices, which are read no more.
+                prod_x_into(&a[i], &yx[i], &mut k3x[i]);
+                prod_u_into(&a[i], &yu[i], &b[i], &mut k3u[i]);
+                final_sum(&mut phi_x[i], &acc_x[i], &k1x[i], &k3x[i], w);
+                final_sum(&mut phi_u[i], &acc_u[i], &k1u[i], &k3u[i], w);
                 let (k1, k2, k3) = (ks[0][i], ks[1][i], ks[2][i]);
                 x[i] += (k1 + (k2 + k3) * 2.0 + k[i]) * w;
             }
         }
     }
+}
+
+/// The stage point of the sensitivities, y = Phi + c k, in one pass ([`scaled_plus`]).
+#[inline]
+fn point<const R: usize, const C: usize>(
+    y: &mut SMatrix<f64, R, C>,
+    k: &SMatrix<f64, R, C>,
+    c: f64,
+    phi: &SMatrix<f64, R, C>,
+) {
+    scaled_plus(y.as_mut_slice(), k.as_slice(), c, phi.as_slice());
+}
+
+/// acc += k and y = Phi + c k in one pass ([`add_scaled_plus`]).
+#[inline]
+fn add_point<const R: usize, const C: usize>(
+    acc: &mut SMatrix<f64, R, C>,
+    y: &mut SMatrix<f64, R, C>,
+    k: &SMatrix<f64, R, C>,
+    c: f64,
+    phi: &SMatrix<f64, R, C>,
+) {
+    add_scaled_plus(
+        acc.as_mut_slice(),
+        y.as_mut_slice(),
+        k.as_slice(),
+        c,
+        phi.as_slice(),
+    );
+}
+
+/// Phi += (acc 2 + k1 + k4) w in one pass ([`rk4_final`]).
+#[inline]
+fn final_sum<const R: usize, const C: usize>(
+    phi: &mut SMatrix<f64, R, C>,
+    acc: &SMatrix<f64, R, C>,
+    k1: &SMatrix<f64, R, C>,
+    k4: &SMatrix<f64, R, C>,
+    w: f64,
+) {
+    rk4_final(
+        phi.as_mut_slice(),
+        acc.as_slice(),
+        k1.as_slice(),
+        k4.as_slice(),
+        w,
+    );
 }
 
 /// From this many states on, the sensitivity products go to the register-blocked kernels of
@@ -353,12 +389,22 @@ fn prod_x<const NX: usize>(
     a: &SMatrix<f64, NX, NX>,
     p: &SMatrix<f64, NX, NX>,
 ) -> SMatrix<f64, NX, NX> {
+    let mut c = SMatrix::zeros();
+    prod_x_into(a, p, &mut c);
+    c
+}
+
+/// [`prod_x`] into `out`.
+#[inline]
+fn prod_x_into<const NX: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    p: &SMatrix<f64, NX, NX>,
+    out: &mut SMatrix<f64, NX, NX>,
+) {
     if NX >= KERNEL_MIN_NX {
-        let mut c = SMatrix::zeros();
-        mul_nn(a, p, &mut c, Accum::Set);
-        c
+        mul_nn(a, p, out, Accum::Set);
     } else {
-        a * p
+        *out = a * p;
     }
 }
 
@@ -369,12 +415,24 @@ fn prod_u<const NX: usize, const NU: usize>(
     p: &SMatrix<f64, NX, NU>,
     b: &SMatrix<f64, NX, NU>,
 ) -> SMatrix<f64, NX, NU> {
+    let mut c = SMatrix::zeros();
+    prod_u_into(a, p, b, &mut c);
+    c
+}
+
+/// [`prod_u`] into `out`.
+#[inline]
+fn prod_u_into<const NX: usize, const NU: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    p: &SMatrix<f64, NX, NU>,
+    b: &SMatrix<f64, NX, NU>,
+    out: &mut SMatrix<f64, NX, NU>,
+) {
     if NX >= KERNEL_MIN_NX {
-        let mut c = *b;
-        mul_nn(a, p, &mut c, Accum::Add);
-        c
+        *out = *b;
+        mul_nn(a, p, out, Accum::Add);
     } else {
-        a * p + b
+        *out = a * p + b;
     }
 }
 
@@ -1233,7 +1291,10 @@ mod tests {
             ok
         };
         for (name, (a, b)) in [
-            ("baseline", solve(|a, b| gauss_jordan_baseline(a, b, 0, None))),
+            (
+                "baseline",
+                solve(|a, b| gauss_jordan_baseline(a, b, 0, None)),
+            ),
             ("detected", solve(dispatched)),
         ] {
             assert!(

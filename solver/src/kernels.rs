@@ -1239,6 +1239,32 @@ macro_rules! variant {
             }
 
             $(#[target_feature(enable = $feat)])?
+            pub(super) fn scaled_plus(out: &mut [f64], k: &[f64], c: f64, base: &[f64]) {
+                scaled_plus_body(out, k, c, base)
+            }
+
+            $(#[target_feature(enable = $feat)])?
+            pub(super) fn add_scaled_plus(
+                acc: &mut [f64],
+                out: &mut [f64],
+                k: &[f64],
+                c: f64,
+                base: &[f64],
+            ) {
+                for (a, v) in acc.iter_mut().zip(k) {
+                    *a += v;
+                }
+                scaled_plus_body(out, k, c, base)
+            }
+
+            $(#[target_feature(enable = $feat)])?
+            pub(super) fn rk4_final(phi: &mut [f64], acc: &[f64], k1: &[f64], k4: &[f64], w: f64) {
+                for (((p, a), k1), k4) in phi.iter_mut().zip(acc).zip(k1).zip(k4) {
+                    *p += (a * 2.0 + k1 + k4) * w;
+                }
+            }
+
+            $(#[target_feature(enable = $feat)])?
             pub(super) fn finite(v: &[f64]) -> bool {
                 all_finite_body::<{ 4 * $w }>(v)
             }
@@ -1448,6 +1474,44 @@ pub fn is_positive_definite<const N: usize>(h: &SMatrix<f64, N, N>) -> bool {
     let mut l = [[0.0; N]; N];
     let mut inv_diag = [0.0; N];
     cholesky_lower::<N, false>(&h.data.0, &mut l, &mut inv_diag)
+}
+
+/// out = k c + base, entry by entry (a multiply, then an add: the bits of `out = k; out *= c;
+/// out += base`), in one pass with the best variant of this CPU. The RK4 sensitivity recursion's
+/// stage point, Phi + c h k_i, which as nalgebra operators took three passes over 36 x 48 matrices
+/// compiled for the baseline.
+pub fn scaled_plus(out: &mut [f64], k: &[f64], c: f64, base: &[f64]) {
+    assert!(
+        k.len() == out.len() && base.len() == out.len(),
+        "slices of one length"
+    );
+    dispatch!(Isa::detect(), scaled_plus(out, k, c, base))
+}
+
+/// acc += k and out = k c + base ([`scaled_plus`]) in one pass over k.
+pub fn add_scaled_plus(acc: &mut [f64], out: &mut [f64], k: &[f64], c: f64, base: &[f64]) {
+    assert!(
+        acc.len() == out.len() && k.len() == out.len() && base.len() == out.len(),
+        "slices of one length"
+    );
+    dispatch!(Isa::detect(), add_scaled_plus(acc, out, k, c, base))
+}
+
+/// phi += (((acc 2) + k1) + k4) w, entry by entry in that order: the RK4 sensitivity recursion's
+/// last step, with acc = k2 + k3 and w = h / 6.
+pub fn rk4_final(phi: &mut [f64], acc: &[f64], k1: &[f64], k4: &[f64], w: f64) {
+    assert!(
+        acc.len() == phi.len() && k1.len() == phi.len() && k4.len() == phi.len(),
+        "slices of one length"
+    );
+    dispatch!(Isa::detect(), rk4_final(phi, acc, k1, k4, w))
+}
+
+#[inline(always)]
+fn scaled_plus_body(out: &mut [f64], k: &[f64], c: f64, base: &[f64]) {
+    for ((o, k), b) in out.iter_mut().zip(k).zip(base) {
+        *o = k * c + b;
+    }
 }
 
 /// Whether every entry of `v` is finite, in one branch-free pass that vectorises (L running sums
