@@ -119,9 +119,19 @@ pub trait DiscreteDynamics<const NX: usize, const NU: usize>: Sync {
     }
 
     /// Whether [`Self::step_factored`] gets the state and the sensitivities out of one computation
-    /// (the linearly implicit Euler's elimination is the backward-Euler one): the solver's rollouts
-    /// then keep them, and the next iteration linearises only the cost. False by default.
+    /// (the linearly implicit Euler's elimination is the backward-Euler one; exact sensitivities
+    /// integrate the state with them): the solver's rollouts then keep them, and the next
+    /// iteration linearises only the cost. False by default.
     fn step_yields_sensitivities(&self) -> bool {
+        false
+    }
+
+    /// Whether [`Self::step_factored`] costs clearly more than [`Self::step`] even when the steps
+    /// yield the sensitivities (exact sensitivities: the sensitivity recursion besides the state).
+    /// The solver then asks for them only in a line search's first trial, the full step, which
+    /// is accepted most often; a shorter trial rolls out the state alone. False by default (the
+    /// linearly implicit Euler's state needs its elimination anyway).
+    fn yielded_sensitivities_cost_more(&self) -> bool {
         false
     }
 

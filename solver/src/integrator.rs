@@ -819,6 +819,50 @@ impl<M> Integrated<M> {
         }
     }
 
+    /// Whether one linearly implicit Euler step per interval with the backward-Euler
+    /// sensitivities: the step's elimination is theirs.
+    fn implicit_step_yields(&self) -> bool {
+        self.settings.scheme == Scheme::LinearImplicitEuler
+            && self.settings.substeps == 1
+            && self.settings.sensitivity == Sensitivity::BackwardEulerApprox
+    }
+
+    /// [`DiscreteDynamics::step_factored_lanes`] with exact sensitivities: [`Self::exact_lanes`]
+    /// on each [`LOCKSTEP`] lanes, copied in and out of the caller's scattered storage (a few
+    /// microseconds against the lanes' hundreds).
+    fn exact_scattered<const NX: usize, const NU: usize>(
+        &self,
+        x: &[&SVector<f64, NX>],
+        u: &[&SVector<f64, NU>],
+        a: &mut [&mut SMatrix<f64, NX, NX>],
+        b: &mut [&mut SMatrix<f64, NX, NU>],
+        out: &mut [(SVector<f64, NX>, bool)],
+    ) where
+        M: ContinuousModel<NX, NU>,
+    {
+        let mut xs = [SVector::<f64, NX>::zeros(); LOCKSTEP];
+        let mut us = [SVector::<f64, NU>::zeros(); LOCKSTEP];
+        let mut am = [SMatrix::<f64, NX, NX>::zeros(); LOCKSTEP];
+        let mut bm = [SMatrix::<f64, NX, NU>::zeros(); LOCKSTEP];
+        let mut end = [SVector::<f64, NX>::zeros(); LOCKSTEP];
+        let outputs = a.chunks_mut(LOCKSTEP).zip(b.chunks_mut(LOCKSTEP));
+        let chunks = x.chunks(LOCKSTEP).zip(u.chunks(LOCKSTEP)).zip(outputs);
+        for (((x, u), (a, b)), out) in chunks.zip(out.chunks_mut(LOCKSTEP)) {
+            let k = x.len();
+            (xs.iter_mut().zip(x)).for_each(|(s, x)| *s = **x);
+            (us.iter_mut().zip(u)).for_each(|(s, u)| *s = **u);
+            let (am, bm, end) = (&mut am[..k], &mut bm[..k], &mut end[..k]);
+            self.exact_lanes::<NX, NU, LOCKSTEP>(&xs[..k], &us[..k], am, bm, end);
+            for ((((a, b), out), am), (bm, end)) in (a.iter_mut().zip(b.iter_mut()))
+                .zip(out)
+                .zip(am.iter())
+                .zip(bm.iter().zip(end.iter()))
+            {
+                (**a, **b, *out) = (*am, *bm, (*end, false));
+            }
+        }
+    }
+
     /// Exact sensitivities of the stages of a block, [`LOCKSTEP`] at a time: A_n, B_n bit for bit
     /// those of one stage at a time (one lane of the same recursion).
     fn exact_lockstep<const NX: usize, const NU: usize>(
@@ -890,12 +934,17 @@ where
         self.settings.sensitivity == Sensitivity::BackwardEulerApprox
     }
 
-    /// One linearly implicit Euler step per interval with the backward-Euler sensitivities: the
-    /// step's elimination is theirs.
+    /// One linearly implicit Euler step per interval with the backward-Euler sensitivities (the
+    /// step's elimination is theirs), and the exact sensitivities, whose recursion integrates the
+    /// state (bit for bit [`Self::step`]'s).
     fn step_yields_sensitivities(&self) -> bool {
-        self.settings.scheme == Scheme::LinearImplicitEuler
-            && self.settings.substeps == 1
-            && self.settings.sensitivity == Sensitivity::BackwardEulerApprox
+        self.implicit_step_yields() || self.settings.sensitivity == Sensitivity::Exact
+    }
+
+    /// The exact sensitivities: f_jac and the sensitivity products at every stage point, where
+    /// the state alone takes f.
+    fn yielded_sensitivities_cost_more(&self) -> bool {
+        self.settings.sensitivity == Sensitivity::Exact
     }
 
     fn step_factored(
@@ -906,11 +955,14 @@ where
         a: &mut SMatrix<f64, NX, NX>,
         b: &mut SMatrix<f64, NX, NU>,
     ) -> (SVector<f64, NX>, bool) {
-        if self.step_yields_sensitivities() {
+        if self.implicit_step_yields() {
             return (
                 implicit_euler(&self.model, x, u, self.settings.dt, a, b),
                 true,
             );
+        }
+        if self.settings.sensitivity == Sensitivity::Exact {
+            return (self.step_with_sensitivities(n, x, u, a, b), false);
         }
         let t = self.sensitivities_factored(n, x, u, a, b);
         (self.step(n, x, u), t)
@@ -929,7 +981,10 @@ where
         b: &mut [&mut SMatrix<f64, NX, NU>],
         out: &mut [(SVector<f64, NX>, bool)],
     ) {
-        if !self.step_yields_sensitivities() {
+        if self.settings.sensitivity == Sensitivity::Exact && lockstep_fits(NX, NU) {
+            return self.exact_scattered(x, u, a, b, out);
+        }
+        if !self.implicit_step_yields() {
             return lanes_one_by_one(self, n, x, u, a, b, out);
         }
         let h = self.settings.dt;

@@ -436,8 +436,9 @@ struct Workspace<const NX: usize, const NU: usize> {
     lists: TaskLists<NX, NU>,
 }
 
-/// The next iteration's cost models and Riccati solution at the trial iterate. With full steps the
-/// trial is the next iterate (unless its rollout fails), and when its steps yield the sensitivities
+/// The next iteration's cost models and Riccati solution at the trial iterate. The full step's
+/// trial is most often the next iterate (always with full steps, unless its rollout fails; a
+/// line search that rejects it drops the preparation), and when its steps yield the sensitivities
 /// nothing but the cost models stands between an interval's rollout and the sweep over it: so with
 /// more than one thread the trial's rollouts, last interval first on the sweeping thread, overlap
 /// the next iteration's sweep, which would otherwise run alone (its linearisation is only the cost
@@ -467,6 +468,9 @@ impl<const NX: usize, const NU: usize> Prepared<NX, NU> {
 /// Per-stage A_n, B_n (or G_n) and whether B_n = A_n G_n, as a rollout yields them.
 #[derive(Debug, Clone, Default)]
 struct SensTrial<const NX: usize, const NU: usize> {
+    /// The last rollout that took the slots filled them: a rollout that took none (a shorter trial
+    /// of dynamics whose yielded sensitivities cost more) leaves nothing to hand over.
+    filled: bool,
     a: Vec<SMatrix<f64, NX, NX>>,
     b: Vec<SMatrix<f64, NX, NU>>,
     t: Vec<bool>,
@@ -477,20 +481,23 @@ impl<const NX: usize, const NU: usize> SensTrial<NX, NU> {
     fn new(stages: usize, kept: bool) -> Self {
         let n = if kept { stages } else { 0 };
         Self {
+            filled: false,
             a: vec![SMatrix::zeros(); n],
             b: vec![SMatrix::zeros(); n],
             t: vec![false; n],
         }
     }
 
-    /// The slots of each shooting interval of `p`, first interval first (`None`s when none are
-    /// kept).
+    /// The slots of each shooting interval of `p`, first interval first, for a rollout that fills
+    /// them when `fill` (`None`s when none are kept or not `fill`).
     fn intervals<'a>(
         &'a mut self,
         p: &'a Partition,
+        fill: bool,
     ) -> impl Iterator<Item = Option<SensSlots<'a, NX, NU>>> + 'a {
+        self.filled = fill && self.kept();
         let mut slots = self
-            .kept()
+            .filled
             .then(|| sens_slots(p, &mut self.a, &mut self.b, &mut self.t));
         (0..p.intervals()).map(move |_| slots.as_mut().and_then(Iterator::next))
     }
@@ -500,9 +507,9 @@ impl<const NX: usize, const NU: usize> SensTrial<NX, NU> {
         !self.a.is_empty()
     }
 
-    /// Hands the kept sensitivities to `lq`; whether there were any.
+    /// Hands the sensitivities the last rollout filled to `lq`; whether there were any.
     fn swap_into(&mut self, lq: &mut LqProblem<NX, NU>) -> bool {
-        if !self.kept() {
+        if !std::mem::take(&mut self.filled) {
             return false;
         }
         std::mem::swap(&mut lq.a, &mut self.a);
@@ -618,7 +625,6 @@ where
             sens_current: false,
             next: (problem.dynamics.step_yields_sensitivities()
                 && problem.cost.constant_hessian()
-                && settings.line_search == LineSearch::FullStep
                 && settings.overlap_backward
                 && settings.threads > 1)
                 .then(|| Prepared::new(n)),
@@ -836,7 +842,7 @@ where
             &mut ws.x_trial,
             &mut ws.u_trial,
             &mut ws.d_trial,
-            Some(ws.sens_trial.intervals(&self.partition)),
+            Some(ws.sens_trial.intervals(&self.partition, true)),
             0..self.partition.intervals(),
             &mut ws.lists,
         ) {
@@ -1123,7 +1129,13 @@ fn rollout_lockstep<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usiz
     // Rayon's threads each start at the front of their half and the last tasks to go are at the
     // back: there the single intervals.
     let mut groups = reuse(std::mem::take(&mut lists.lanes));
-    lane_groups(lanes, intervals.len(), pool.is_some(), false, &mut groups);
+    lane_groups(
+        lanes,
+        intervals.len(),
+        break_one(pool, dynamics),
+        false,
+        &mut groups,
+    );
     let run = |g: &mut [Option<Lane<'_, '_, NX, NU>>; LANES]| {
         roll_out_lanes(dynamics, policy, g);
         g.iter().flatten().filter_map(|l| l.blown).min()
@@ -1311,9 +1323,9 @@ fn somes<T, R>(v: [Option<T>; LANES], f: impl FnOnce(&mut [T]) -> R) -> R {
 
 /// The `count` consecutive items of `items` (shooting intervals, first first) in the tasks of a
 /// lockstep rollout, appended to `groups` first task first: groups of [`LANES`] intervals, and
-/// `count % LANES` single ones, first (`singles_first`) or last. With more than one thread
-/// (`pooled`), one more group is rolled out as single intervals, placed where the tasks are taken
-/// last (callers pass `singles_first` when their threads take tasks from the back).
+/// `count % LANES` single ones, first (`singles_first`) or last. With `break_one` (see
+/// [`break_one`]), one more group is rolled out as single intervals, placed where the tasks are
+/// taken last (callers pass `singles_first` when their threads take tasks from the back).
 ///
 /// Why, on this project's 2-core machine (HyQ, N = 125, M = 25 intervals of 5 stages, implicit
 /// Euler, full steps, alternated runs of the same binary at 03:45-03:48 UTC, median of 10 runs'
@@ -1331,12 +1343,12 @@ fn somes<T, R>(v: [Option<T>; LANES], f: impl FnOnce(&mut [T]) -> R) -> R {
 fn lane_groups<T>(
     items: impl Iterator<Item = T>,
     count: usize,
-    pooled: bool,
+    break_one: bool,
     singles_first: bool,
     groups: &mut Vec<[Option<T>; LANES]>,
 ) {
     let full = count / LANES;
-    let broken = (pooled && full > 0) as usize;
+    let broken = (break_one && full > 0) as usize;
     let singles = count % LANES + broken * LANES;
     let tasks = singles + full - broken;
     // Task k is a single interval among the first `singles` tasks, or the last.
@@ -1352,6 +1364,18 @@ fn lane_groups<T>(
             .for_each(|slot| *slot = items.next());
         g
     }));
+}
+
+/// Whether [`lane_groups`] breaks a group into single intervals: with more than one thread, unless
+/// the yielded sensitivities cost more, where the lanes save most. HyQ's RK4 x2 with exact
+/// sensitivities (N = 125, iLQR-GNMS(25), 2 threads, six alternated rounds of 3 s runs): a
+/// group of four intervals took 1.2 ms, a single one 0.53-0.68 ms, and keeping every group
+/// took the iterations' 10th percentiles (medians of the rounds) to 5.25 from 5.81 ms.
+fn break_one<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
+    pool: Option<&rayon::ThreadPool>,
+    dynamics: &D,
+) -> bool {
+    pool.is_some() && !dynamics.yielded_sensitivities_cost_more()
 }
 
 /// One shooting interval of a trial step: its slices of the trial iterate and of the per-stage
@@ -1410,7 +1434,8 @@ struct TrialOutcome {
 /// Every stage does the arithmetic of [`forward_sweep`], [`rollout`] and [`evaluate_cost`] in the
 /// same order, so the results are theirs bit for bit, whatever the scheduling. With `stats` each
 /// task also evaluates, before its rollout, its stages' terms of the cost slope q_x'dx + q_u'du
-/// (into `slope`, summed in stage order afterwards) and, with `auto_merit`, of lambda_max.
+/// (into `slope`, summed in stage order afterwards) and, with `auto_merit`, of lambda_max. With
+/// `sens`, steps that yield the sensitivities fill the trial's slots.
 #[allow(clippy::too_many_arguments)]
 fn trial_step<D, C, const NX: usize, const NU: usize>(
     pool: Option<&rayon::ThreadPool>,
@@ -1423,6 +1448,7 @@ fn trial_step<D, C, const NX: usize, const NU: usize>(
     stats: bool,
     auto_merit: bool,
     prepare: Option<usize>,
+    sens: bool,
 ) -> TrialOutcome
 where
     D: DiscreteDynamics<NX, NU>,
@@ -1448,9 +1474,9 @@ where
     } = ws;
     let timeline = timeline.as_ref();
     // The next iteration (`prepare`: the number of this one) is prepared only by a first trial
-    // in the pool, which also runs the forward sweep.
+    // in the pool, which also runs the forward sweep, from the sensitivities it yields.
     let next = match (prepare, next, pool) {
-        (Some(_), Some(next), Some(_)) if sweep => {
+        (Some(_), Some(next), Some(_)) if sweep && sens => {
             next.ready = false;
             Some(next)
         }
@@ -1490,14 +1516,14 @@ where
     // The intervals' slices, first interval first.
     let (dx, dx_end) = dx.split_at_mut(n);
     let dx_end = &mut dx_end[0];
-    let lockstep = dynamics.step_yields_sensitivities() && sens_trial.kept();
+    let lockstep = dynamics.step_yields_sensitivities() && sens_trial.kept() && sens;
     let mut models = next_models.map(|v| interval_slices(p, v));
     let tasks = interval_slices(p, &mut x_trial[..n])
         .zip(interval_slices(p, u_trial))
         .zip(interval_slices(p, d_trial))
         .zip(interval_slices(p, stage_cost))
         .zip(interval_slices(p, stage_slope))
-        .zip(sens_trial.intervals(p))
+        .zip(sens_trial.intervals(p, sens))
         .zip((0..m).map(move |_| models.as_mut().and_then(Iterator::next)))
         .enumerate()
         .map(
@@ -1519,7 +1545,7 @@ where
     let mut groups: Vec<TrialGroup<'_, NX, NU>> = reuse(std::mem::take(&mut lists.groups));
     match lockstep {
         // The threads take tasks from the back when preparing, from the front otherwise.
-        true => lane_groups(tasks, m, pool.is_some(), preparing, &mut groups),
+        true => lane_groups(tasks, m, break_one(pool, dynamics), preparing, &mut groups),
         false => groups.extend(tasks.map(|t| {
             let mut g: TrialGroup<'_, NX, NU> = Default::default();
             g[0] = Some(t);
@@ -2182,7 +2208,8 @@ where
             fused && first,
             first,
             auto_merit,
-            (fused && armijo.is_none()).then_some(k),
+            fused.then_some(k),
+            first || !problem.dynamics.yielded_sensitivities_cost_more(),
         );
         times.rollout_ms += ms(t);
         if first {
@@ -2221,6 +2248,10 @@ where
                 }
             }
             (Err(_), Some(_)) => {}
+        }
+        // A rejected full step leaves no next iteration to take over.
+        if let Some(p) = &mut ws.next {
+            (p.ready, p.error) = (false, None);
         }
         alpha *= contraction;
     }
@@ -3079,7 +3110,8 @@ mod tests {
         v
     }
 
-    /// The pendulum in one linearly implicit Euler step per stage, counting the linearisations the
+    /// The pendulum in one linearly implicit Euler step per stage (or another discretisation whose
+    /// steps yield the sensitivities, [`Implicit::exact_rk4`]), counting the linearisations the
     /// solver asks for; with `offer` off it hides that its steps yield the sensitivities.
     struct Implicit {
         inner: Integrated<Pendulum>,
@@ -3091,12 +3123,29 @@ mod tests {
 
     impl Implicit {
         fn new(dt: f64, offer: bool) -> Self {
-            let settings = IntegratorSettings {
-                scheme: crate::integrator::Scheme::LinearImplicitEuler,
-                substeps: 1,
-                dt,
-                sensitivity: crate::integrator::Sensitivity::BackwardEulerApprox,
-            };
+            Self::with(
+                IntegratorSettings {
+                    scheme: crate::integrator::Scheme::LinearImplicitEuler,
+                    substeps: 1,
+                    dt,
+                    sensitivity: crate::integrator::Sensitivity::BackwardEulerApprox,
+                },
+                offer,
+            )
+        }
+
+        /// Two RK4 sub-steps per stage with exact sensitivities, which the steps yield at a cost.
+        fn exact_rk4(dt: f64, offer: bool) -> Self {
+            Self::with(
+                IntegratorSettings {
+                    substeps: 2,
+                    ..IntegratorSettings::rk4(dt)
+                },
+                offer,
+            )
+        }
+
+        fn with(settings: IntegratorSettings, offer: bool) -> Self {
             Self {
                 inner: Integrated::new(Pendulum, settings).unwrap(),
                 offer,
@@ -3152,6 +3201,9 @@ mod tests {
         }
         fn step_yields_sensitivities(&self) -> bool {
             self.offer && self.inner.step_yields_sensitivities()
+        }
+        fn yielded_sensitivities_cost_more(&self) -> bool {
+            self.inner.yielded_sensitivities_cost_more()
         }
         fn step_factored(
             &self,
@@ -3250,9 +3302,9 @@ mod tests {
     #[test]
     fn lane_groups_keep_the_order_and_put_the_single_intervals_where_asked() {
         for count in 0..=13 {
-            for (pooled, first) in [(false, true), (true, true), (true, false)] {
+            for (break_one, first) in [(false, true), (true, true), (true, false)] {
                 let mut groups = Vec::new();
-                lane_groups(0..count, count, pooled, first, &mut groups);
+                lane_groups(0..count, count, break_one, first, &mut groups);
                 let flat: Vec<usize> = groups.iter().flatten().flatten().copied().collect();
                 assert_eq!(flat, (0..count).collect::<Vec<_>>());
                 let sizes: Vec<usize> = groups.iter().map(|g| g.iter().flatten().count()).collect();
@@ -3261,14 +3313,14 @@ mod tests {
                 assert!(groups
                     .iter()
                     .all(|g| g.iter().skip_while(|t| t.is_some()).all(Option::is_none)));
-                let singles = count % 4 + if pooled && count >= 4 { 4 } else { 0 };
+                let singles = count % 4 + if break_one && count >= 4 { 4 } else { 0 };
                 let mut expected: Vec<usize> = std::iter::repeat_n(1, singles)
                     .chain(std::iter::repeat_n(4, (count - singles) / 4))
                     .collect();
                 if !first {
                     expected.reverse();
                 }
-                assert_eq!(sizes, expected, "{count} {pooled} {first}");
+                assert_eq!(sizes, expected, "{count} {break_one} {first}");
             }
         }
     }
@@ -3447,21 +3499,44 @@ mod tests {
     fn sensitivities_kept_from_the_rollouts_give_the_relinearised_solve_bit_for_bit() {
         // Intervals 5, 5, 6 (one task each), 1 and 2 (groups of four mixing the two, after a
         // single one), 1 (GNMS: groups of four stages), and 4 (two groups).
+        let mut shortened = 0;
         for variant in [
             Variant::ilqr_gnms(3),
             Variant::gnms_m(9),
             Variant::gnms(),
             Variant::ilqr_gnms(4),
         ] {
-            kept_against_relinearised(variant);
+            assert_eq!(kept_against_relinearised(variant, Implicit::new, false), 0);
+            assert_eq!(
+                kept_against_relinearised(variant, Implicit::exact_rk4, false),
+                0
+            );
+            // Where the shorter trials do not yield the sensitivities.
+            shortened += kept_against_relinearised(variant, Implicit::exact_rk4, true);
         }
+        assert!(shortened > 0, "no full step was rejected");
     }
 
-    fn kept_against_relinearised(variant: Variant) {
-        let (p, guess) = swing_up(16, vec![], vec![]);
+    /// The solves of `variant` with the sensitivities kept from the rollouts and relinearised, on
+    /// 1 and 2 threads, with and without the overlapped phases; with `hard`, 0.4 s stages from a
+    /// guess far from the solution, where the line search rejects full steps. Returns how many
+    /// iterations took a shortened step and were followed by another.
+    fn kept_against_relinearised(
+        variant: Variant,
+        dynamics: fn(f64, bool) -> Implicit,
+        hard: bool,
+    ) -> usize {
+        let (p, mut guess) = swing_up(16, vec![], vec![]);
+        let dt = if hard { 0.4 } else { 0.05 };
+        if hard {
+            guess.u.iter_mut().for_each(|u| u[0] = 3.0);
+            for (k, x) in guess.x.iter_mut().enumerate() {
+                x[1] = 4.0 * (0.7 * k as f64).sin();
+            }
+        }
         let run = |offer: bool, threads: usize, overlap: bool, line_search: LineSearch| {
             let problem = Problem {
-                dynamics: Implicit::new(0.05, offer),
+                dynamics: dynamics(dt, offer),
                 cost: p.cost.inner.clone(),
                 x0: p.x0,
                 stages: p.stages,
@@ -3475,20 +3550,22 @@ mod tests {
             let mut s = Solver::new(problem, settings).unwrap();
             let first = s.initialize(&guess).unwrap();
             let mut prints = vec![fingerprint(&first, &s)];
+            // Trials taken by the last iteration and how many of the iterations took more than one.
+            let (mut trials, mut shortened) = (0, 0);
             for k in 1..=6 {
                 match s.iterate().unwrap() {
                     IterationOutcome::Continue(r) | IterationOutcome::Converged(r) => {
                         prints.push(fingerprint(&r, &s));
-                        // With full steps on two threads, each trial prepares the next
-                        // iteration, which then neither linearises nor sweeps.
-                        let prepared = offer
-                            && threads > 1
-                            && overlap
-                            && line_search == LineSearch::FullStep
-                            && k > 1;
+                        // On two threads, each accepted full step prepares the next iteration,
+                        // which then neither linearises nor sweeps.
+                        let prepared = offer && threads > 1 && overlap && trials == 1;
                         let t = r.times;
                         let swept = t.overlapped_ms + t.quadratisation_ms + t.backward_ms;
                         assert_eq!(swept == 0.0, prepared, "iteration {k}");
+                        trials = r.line_search_trials;
+                        // The next iteration linearises after a shortened step when the
+                        // sensitivities cost more (the shorter trials do not yield them).
+                        shortened += (trials > 1 && k < 6) as usize;
                     }
                     IterationOutcome::Stopped(st) => panic!("stopped: {st:?}"),
                 }
@@ -3498,24 +3575,38 @@ mod tests {
                 .dynamics
                 .linearised
                 .load(std::sync::atomic::Ordering::Relaxed);
-            (prints, linearised)
+            (prints, linearised, shortened)
         };
+        let mut total = 0;
         for threads in [1, 2] {
             for overlap in [true, false] {
-                for line_search in [LineSearch::FullStep, LineSearch::default()] {
-                    let what =
-                        format!("{variant}, threads {threads}, overlap {overlap}, {line_search:?}");
-                    let (kept, none) = run(true, threads, overlap, line_search);
-                    let (relinearised, all) = run(false, threads, overlap, line_search);
+                let searches = match hard {
+                    false => vec![LineSearch::FullStep, LineSearch::default()],
+                    true => vec![LineSearch::Backtracking {
+                        contraction: 0.5,
+                        max_trials: 12,
+                        armijo: 0.1,
+                    }],
+                };
+                for line_search in searches {
+                    let what = format!(
+                        "{variant}, threads {threads}, overlap {overlap}, {line_search:?}, hard {hard}"
+                    );
+                    let (kept, own, shortened) = run(true, threads, overlap, line_search);
+                    let (relinearised, all, _) = run(false, threads, overlap, line_search);
                     assert_eq!(kept, relinearised, "{what}");
+                    let costly = dynamics(0.05, true).yielded_sensitivities_cost_more();
+                    let expected = if costly { 16 * shortened } else { 0 };
                     assert_eq!(
-                        none, 0,
-                        "{what}: the solver linearised {none} stages itself"
+                        own, expected,
+                        "{what}: the solver linearised {own} stages itself"
                     );
                     assert_eq!(all, 6 * 16, "{what}");
+                    total += shortened;
                 }
             }
         }
+        total
     }
 
     #[test]
