@@ -128,9 +128,10 @@ pub trait DiscreteDynamics<const NX: usize, const NU: usize>: Sync {
 
     /// Whether [`Self::step_factored`] costs clearly more than [`Self::step`] even when the steps
     /// yield the sensitivities (exact sensitivities: the sensitivity recursion besides the state).
-    /// The solver then asks for them only in a line search's first trial, the full step, which
-    /// is accepted most often; a shorter trial rolls out the state alone. False by default (the
-    /// linearly implicit Euler's state needs its elimination anyway).
+    /// The solver then keeps them only on one thread, and asks for them only in a line search's
+    /// first trial, the full step, which is accepted most often; a shorter trial rolls out the
+    /// state alone. False by default (the linearly implicit Euler's state needs its elimination
+    /// anyway).
     fn yielded_sensitivities_cost_more(&self) -> bool {
         false
     }

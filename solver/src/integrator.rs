@@ -1259,6 +1259,59 @@ mod tests {
         assert_eq!(bm, pu);
     }
 
+    /// Exact sensitivities come out of the step (bit for bit `step` and `step_with_sensitivities`),
+    /// and the lanes' steps are the one-by-one steps.
+    #[test]
+    fn exact_steps_yield_their_sensitivities_bit_for_bit() {
+        let w = SMatrix::<f64, 10, 10>::from_fn(|i, j| ((i * 7 + j * 3) % 11) as f64 / 5.0 - 1.0);
+        let b = SMatrix::<f64, 10, 3>::from_fn(|i, j| ((i + 2 * j) % 5) as f64 / 4.0 - 0.5);
+        let xs: Vec<SVector<f64, 10>> = (0..5)
+            .map(|k| SVector::from_fn(|i, _| (i as f64 * 0.37 + k as f64).sin()))
+            .collect();
+        let us: Vec<SVector<f64, 3>> = (0..5)
+            .map(|k| SVector::from_fn(|i, _| 0.3 * (i + k) as f64 - 0.7))
+            .collect();
+        for (scheme, substeps) in [(Scheme::Rk4, 3), (Scheme::Euler, 2)] {
+            let settings = IntegratorSettings {
+                scheme,
+                substeps,
+                dt: 0.05,
+                sensitivity: Sensitivity::Exact,
+            };
+            let d = Integrated::new(Tanh10 { w, b }, settings).unwrap();
+            assert!(d.step_yields_sensitivities() && d.yielded_sensitivities_cost_more());
+            let mut one = Vec::new();
+            for (x, u) in xs.iter().zip(&us) {
+                let (mut a, mut bm) = (SMatrix::zeros(), SMatrix::zeros());
+                let (next, factored) = d.step_factored(0, x, u, &mut a, &mut bm);
+                let (mut a2, mut b2) = (SMatrix::zeros(), SMatrix::zeros());
+                let next2 = d.step_with_sensitivities(0, x, u, &mut a2, &mut b2);
+                assert!(!factored);
+                assert_eq!((next, a, bm), (next2, a2, b2));
+                assert_eq!(next, d.step(0, x, u));
+                one.push((next, a, bm));
+            }
+            let (mut a, mut bm) = ([SMatrix::zeros(); 5], [SMatrix::zeros(); 5]);
+            let mut out = [(SVector::zeros(), true); 5];
+            let (xr, ur): (Vec<_>, Vec<_>) = xs.iter().zip(&us).unzip();
+            d.step_factored_lanes(
+                &[0; 5],
+                &xr,
+                &ur,
+                &mut a.each_mut(),
+                &mut bm.each_mut(),
+                &mut out,
+            );
+            for (i, (next, a1, b1)) in one.iter().enumerate() {
+                assert_eq!(
+                    (out[i], a[i], bm[i]),
+                    ((*next, false), *a1, *b1),
+                    "lane {i}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn forward_euler_approximation_is_identity_plus_dt_times_continuous_jacobian() {
         let x = SVector::<f64, 2>::new(0.7, -1.3);

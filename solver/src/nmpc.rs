@@ -44,8 +44,8 @@ use crate::dynamics::DiscreteDynamics;
 use crate::error::SolverError;
 use crate::lq::{forward_sweep, LqProblem, LqSolution};
 use crate::solver::{
-    all_finite, build_pool, linearise_and_sweep, ms, rollout, sens_slots, InitialGuess, PhaseTimes,
-    Policy, Problem, TaskLists,
+    all_finite, build_pool, linearise_and_sweep, ms, rollout, sens_slots,
+    sensitivities_from_rollouts, InitialGuess, PhaseTimes, Policy, Problem, TaskLists,
 };
 use crate::variant::{Partition, Variant};
 use nalgebra::{SMatrix, SVector};
@@ -594,8 +594,9 @@ where
         };
         // Sensitivities the steps yield go straight into the LQ data, which the same cycle builds
         // at the rolled-out point.
+        let keeps = self.keeps_sensitivities();
         let lq = &mut self.lq;
-        let sens = (self.problem.dynamics.step_yields_sensitivities()).then(|| {
+        let sens = keeps.then(|| {
             sens_slots(&self.partition, &mut lq.a, &mut lq.b, &mut lq.b_through_a).map(Some)
         });
         if let Some(stage) = rollout(
@@ -616,6 +617,12 @@ where
         Ok(())
     }
 
+    /// Whether the rollouts' sensitivities go straight into the LQ data (see
+    /// [`sensitivities_from_rollouts`]).
+    fn keeps_sensitivities(&self) -> bool {
+        sensitivities_from_rollouts(&self.problem.dynamics, self.settings.threads)
+    }
+
     /// Rollouts of intervals 1..M, their LQ data and the Riccati stages N-1..l (with M = 1 nothing).
     fn prepare_split(&mut self, times: &mut PhaseTimes) -> Result<(), NmpcError> {
         let k = self.iterations + 1;
@@ -625,6 +632,7 @@ where
         self.rollout_intervals(1..m, k, times)?;
         if m > 1 {
             let t = Instant::now();
+            let keeps = self.keeps_sensitivities();
             linearise_and_sweep(
                 self.pool.as_ref(),
                 &self.problem,
@@ -633,7 +641,7 @@ where
                 &mut self.lq,
                 &mut self.sol,
                 l..n,
-                self.problem.dynamics.step_yields_sensitivities(),
+                keeps,
                 k,
                 None,
                 &mut self.lists,
@@ -662,7 +670,7 @@ where
         // paired differences of the feedback latency's median over alternated 2 s runs): GNMS
         // -14 us (of 265-279), iLQR-GNMS(25) -20 and -25 (of 391-409 and 348-391), iLQR-GNMS(3)
         // -31 (of 1655-1704); iLQR's whole horizon alone took 0.8-1.1 ms longer.
-        let yielded = self.problem.dynamics.step_yields_sensitivities();
+        let yielded = self.keeps_sensitivities();
         let alone = yielded && self.partition.intervals() > 1;
         let t = Instant::now();
         linearise_and_sweep(

@@ -611,6 +611,7 @@ where
         settings.validate()?;
         let partition = Partition::new(n, settings.variant.interval_count(n)?)?;
         let pool = build_pool(settings.threads)?;
+        let kept = sensitivities_from_rollouts(&problem.dynamics, settings.threads);
         let ws = Workspace {
             x: vec![SVector::zeros(); n + 1],
             u: vec![SVector::zeros(); n],
@@ -621,9 +622,9 @@ where
             stage_slope: vec![0.0; n],
             lq: LqProblem::zeros_with(n, problem.cost.constant_hessian()),
             sol: LqSolution::zeros(n),
-            sens_trial: SensTrial::new(n, problem.dynamics.step_yields_sensitivities()),
+            sens_trial: SensTrial::new(n, kept),
             sens_current: false,
-            next: (problem.dynamics.step_yields_sensitivities()
+            next: (kept
                 && problem.cost.constant_hessian()
                 && settings.overlap_backward
                 && settings.threads > 1)
@@ -1129,13 +1130,7 @@ fn rollout_lockstep<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usiz
     // Rayon's threads each start at the front of their half and the last tasks to go are at the
     // back: there the single intervals.
     let mut groups = reuse(std::mem::take(&mut lists.lanes));
-    lane_groups(
-        lanes,
-        intervals.len(),
-        break_one(pool, dynamics),
-        false,
-        &mut groups,
-    );
+    lane_groups(lanes, intervals.len(), pool.is_some(), false, &mut groups);
     let run = |g: &mut [Option<Lane<'_, '_, NX, NU>>; LANES]| {
         roll_out_lanes(dynamics, policy, g);
         g.iter().flatten().filter_map(|l| l.blown).min()
@@ -1323,9 +1318,9 @@ fn somes<T, R>(v: [Option<T>; LANES], f: impl FnOnce(&mut [T]) -> R) -> R {
 
 /// The `count` consecutive items of `items` (shooting intervals, first first) in the tasks of a
 /// lockstep rollout, appended to `groups` first task first: groups of [`LANES`] intervals, and
-/// `count % LANES` single ones, first (`singles_first`) or last. With `break_one` (see
-/// [`break_one`]), one more group is rolled out as single intervals, placed where the tasks are
-/// taken last (callers pass `singles_first` when their threads take tasks from the back).
+/// `count % LANES` single ones, first (`singles_first`) or last. With more than one thread
+/// (`pooled`), one more group is rolled out as single intervals, placed where the tasks are taken
+/// last (callers pass `singles_first` when their threads take tasks from the back).
 ///
 /// Why, on this project's 2-core machine (HyQ, N = 125, M = 25 intervals of 5 stages, implicit
 /// Euler, full steps, alternated runs of the same binary at 03:45-03:48 UTC, median of 10 runs'
@@ -1343,12 +1338,12 @@ fn somes<T, R>(v: [Option<T>; LANES], f: impl FnOnce(&mut [T]) -> R) -> R {
 fn lane_groups<T>(
     items: impl Iterator<Item = T>,
     count: usize,
-    break_one: bool,
+    pooled: bool,
     singles_first: bool,
     groups: &mut Vec<[Option<T>; LANES]>,
 ) {
     let full = count / LANES;
-    let broken = (break_one && full > 0) as usize;
+    let broken = (pooled && full > 0) as usize;
     let singles = count % LANES + broken * LANES;
     let tasks = singles + full - broken;
     // Task k is a single interval among the first `singles` tasks, or the last.
@@ -1364,18 +1359,6 @@ fn lane_groups<T>(
             .for_each(|slot| *slot = items.next());
         g
     }));
-}
-
-/// Whether [`lane_groups`] breaks a group into single intervals: with more than one thread, unless
-/// the yielded sensitivities cost more, where the lanes save most. HyQ's RK4 x2 with exact
-/// sensitivities (N = 125, iLQR-GNMS(25), 2 threads, six alternated rounds of 3 s runs): a
-/// group of four intervals took 1.2 ms, a single one 0.53-0.68 ms, and keeping every group
-/// took the iterations' 10th percentiles (medians of the rounds) to 5.25 from 5.81 ms.
-fn break_one<D: DiscreteDynamics<NX, NU>, const NX: usize, const NU: usize>(
-    pool: Option<&rayon::ThreadPool>,
-    dynamics: &D,
-) -> bool {
-    pool.is_some() && !dynamics.yielded_sensitivities_cost_more()
 }
 
 /// One shooting interval of a trial step: its slices of the trial iterate and of the per-stage
@@ -1545,7 +1528,7 @@ where
     let mut groups: Vec<TrialGroup<'_, NX, NU>> = reuse(std::mem::take(&mut lists.groups));
     match lockstep {
         // The threads take tasks from the back when preparing, from the front otherwise.
-        true => lane_groups(tasks, m, break_one(pool, dynamics), preparing, &mut groups),
+        true => lane_groups(tasks, m, pool.is_some(), preparing, &mut groups),
         false => groups.extend(tasks.map(|t| {
             let mut g: TrialGroup<'_, NX, NU> = Default::default();
             g[0] = Some(t);
@@ -2082,6 +2065,26 @@ impl Drop for Release<'_> {
     fn drop(&mut self) {
         self.0.store(true, std::sync::atomic::Ordering::Release);
     }
+}
+
+/// Whether a solver on `threads` threads keeps the sensitivities its rollouts yield
+/// ([`DiscreteDynamics::step_yields_sensitivities`]). Those that cost more than the state
+/// ([`DiscreteDynamics::yielded_sensitivities_cost_more`]) only on one thread, where the work
+/// alone counts: on more, the trial's tasks are groups of shooting intervals, coarser than the
+/// linearisation's blocks of four stages, which overlap the sweep and balance the threads better.
+/// HyQ with exact sensitivities (N = 125, iLQR-GNMS(25), paired ratios of the iterations' 10th
+/// percentiles / medians over alternated rounds of 2-3 s runs): one thread, RK4 x2 0.91x / 0.89x
+/// and Euler x4 0.94x / 0.96x with them kept; two threads RK4 x2 0.98x / 1.01x and Euler x4
+/// 1.06x / 1.06x.
+pub(crate) fn sensitivities_from_rollouts<D, const NX: usize, const NU: usize>(
+    dynamics: &D,
+    threads: usize,
+) -> bool
+where
+    D: DiscreteDynamics<NX, NU>,
+{
+    dynamics.step_yields_sensitivities()
+        && (threads <= 1 || !dynamics.yielded_sensitivities_cost_more())
 }
 
 /// The solver's thread pool: `None` for one thread (all work on the caller's thread).
@@ -3302,9 +3305,9 @@ mod tests {
     #[test]
     fn lane_groups_keep_the_order_and_put_the_single_intervals_where_asked() {
         for count in 0..=13 {
-            for (break_one, first) in [(false, true), (true, true), (true, false)] {
+            for (pooled, first) in [(false, true), (true, true), (true, false)] {
                 let mut groups = Vec::new();
-                lane_groups(0..count, count, break_one, first, &mut groups);
+                lane_groups(0..count, count, pooled, first, &mut groups);
                 let flat: Vec<usize> = groups.iter().flatten().flatten().copied().collect();
                 assert_eq!(flat, (0..count).collect::<Vec<_>>());
                 let sizes: Vec<usize> = groups.iter().map(|g| g.iter().flatten().count()).collect();
@@ -3313,14 +3316,14 @@ mod tests {
                 assert!(groups
                     .iter()
                     .all(|g| g.iter().skip_while(|t| t.is_some()).all(Option::is_none)));
-                let singles = count % 4 + if break_one && count >= 4 { 4 } else { 0 };
+                let singles = count % 4 + if pooled && count >= 4 { 4 } else { 0 };
                 let mut expected: Vec<usize> = std::iter::repeat_n(1, singles)
                     .chain(std::iter::repeat_n(4, (count - singles) / 4))
                     .collect();
                 if !first {
                     expected.reverse();
                 }
-                assert_eq!(sizes, expected, "{count} {break_one} {first}");
+                assert_eq!(sizes, expected, "{count} {pooled} {first}");
             }
         }
     }
@@ -3499,41 +3502,63 @@ mod tests {
     fn sensitivities_kept_from_the_rollouts_give_the_relinearised_solve_bit_for_bit() {
         // Intervals 5, 5, 6 (one task each), 1 and 2 (groups of four mixing the two, after a
         // single one), 1 (GNMS: groups of four stages), and 4 (two groups).
-        let mut shortened = 0;
         for variant in [
             Variant::ilqr_gnms(3),
             Variant::gnms_m(9),
             Variant::gnms(),
             Variant::ilqr_gnms(4),
         ] {
-            assert_eq!(kept_against_relinearised(variant, Implicit::new, false), 0);
+            assert_eq!(kept_against_relinearised(variant, Implicit::new, None), 0);
             assert_eq!(
-                kept_against_relinearised(variant, Implicit::exact_rk4, false),
+                kept_against_relinearised(variant, Implicit::exact_rk4, None),
                 0
             );
-            // Where the shorter trials do not yield the sensitivities.
-            shortened += kept_against_relinearised(variant, Implicit::exact_rk4, true);
         }
-        assert!(shortened > 0, "no full step was rejected");
+        // Rejected full steps: the implicit Euler's rollouts prepare the next iteration on two
+        // threads, the exact sensitivities' shorter trials do not yield them.
+        let mut shortened = 0;
+        for variant in [Variant::ilqr_gnms(3), Variant::ilqr_gnms(4)] {
+            shortened += kept_against_relinearised(variant, Implicit::new, Some((0.2, 5.0, 6.0)));
+        }
+        assert!(
+            shortened > 0,
+            "no full step of the implicit Euler was rejected"
+        );
+        shortened = 0;
+        for variant in [
+            Variant::ilqr_gnms(3),
+            Variant::gnms_m(9),
+            Variant::gnms(),
+            Variant::ilqr_gnms(4),
+        ] {
+            let hard = Some((0.4, 3.0, 4.0));
+            shortened += kept_against_relinearised(variant, Implicit::exact_rk4, hard);
+        }
+        assert!(shortened > 0, "no full step of the exact RK4 was rejected");
     }
 
     /// The solves of `variant` with the sensitivities kept from the rollouts and relinearised, on
-    /// 1 and 2 threads, with and without the overlapped phases; with `hard`, 0.4 s stages from a
-    /// guess far from the solution, where the line search rejects full steps. Returns how many
-    /// iterations took a shortened step and were followed by another.
+    /// 1 and 2 threads, with and without the overlapped phases; with `hard` = (dt, u, v), stages
+    /// of dt from a guess far from the solution (controls u, rates v sin(0.7 k)), where the line
+    /// search rejects full steps. Returns how many iterations took a shortened step and were
+    /// followed by another.
     fn kept_against_relinearised(
         variant: Variant,
         dynamics: fn(f64, bool) -> Implicit,
-        hard: bool,
+        hard: Option<(f64, f64, f64)>,
     ) -> usize {
         let (p, mut guess) = swing_up(16, vec![], vec![]);
-        let dt = if hard { 0.4 } else { 0.05 };
-        if hard {
-            guess.u.iter_mut().for_each(|u| u[0] = 3.0);
+        let mut dt = 0.05;
+        if let Some((h, u, v)) = hard {
+            dt = h;
+            guess.u.iter_mut().for_each(|g| g[0] = u);
             for (k, x) in guess.x.iter_mut().enumerate() {
-                x[1] = 4.0 * (0.7 * k as f64).sin();
+                x[1] = v * (0.7 * k as f64).sin();
             }
         }
+        // Whether the solver keeps the rollouts' sensitivities (see `sensitivities_from_rollouts`).
+        let costly = dynamics(dt, true).yielded_sensitivities_cost_more();
+        let keeps = |offer: bool, threads: usize| offer && (threads == 1 || !costly);
         let run = |offer: bool, threads: usize, overlap: bool, line_search: LineSearch| {
             let problem = Problem {
                 dynamics: dynamics(dt, offer),
@@ -3558,7 +3583,8 @@ mod tests {
                         prints.push(fingerprint(&r, &s));
                         // On two threads, each accepted full step prepares the next iteration,
                         // which then neither linearises nor sweeps.
-                        let prepared = offer && threads > 1 && overlap && trials == 1;
+                        let prepared =
+                            keeps(offer, threads) && threads > 1 && overlap && trials == 1;
                         let t = r.times;
                         let swept = t.overlapped_ms + t.quadratisation_ms + t.backward_ms;
                         assert_eq!(swept == 0.0, prepared, "iteration {k}");
@@ -3581,8 +3607,8 @@ mod tests {
         for threads in [1, 2] {
             for overlap in [true, false] {
                 let searches = match hard {
-                    false => vec![LineSearch::FullStep, LineSearch::default()],
-                    true => vec![LineSearch::Backtracking {
+                    None => vec![LineSearch::FullStep, LineSearch::default()],
+                    Some(_) => vec![LineSearch::Backtracking {
                         contraction: 0.5,
                         max_trials: 12,
                         armijo: 0.1,
@@ -3590,13 +3616,16 @@ mod tests {
                 };
                 for line_search in searches {
                     let what = format!(
-                        "{variant}, threads {threads}, overlap {overlap}, {line_search:?}, hard {hard}"
+                        "{variant}, threads {threads}, overlap {overlap}, {line_search:?}, hard {hard:?}"
                     );
                     let (kept, own, shortened) = run(true, threads, overlap, line_search);
                     let (relinearised, all, _) = run(false, threads, overlap, line_search);
                     assert_eq!(kept, relinearised, "{what}");
-                    let costly = dynamics(0.05, true).yielded_sensitivities_cost_more();
-                    let expected = if costly { 16 * shortened } else { 0 };
+                    let expected = match (keeps(true, threads), costly) {
+                        (false, _) => 6 * 16,
+                        (true, true) => 16 * shortened,
+                        (true, false) => 0,
+                    };
                     assert_eq!(
                         own, expected,
                         "{what}: the solver linearised {own} stages itself"
