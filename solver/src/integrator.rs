@@ -819,8 +819,8 @@ impl<M> Integrated<M> {
         }
     }
 
-    /// Whether one linearly implicit Euler step per interval with the backward-Euler
-    /// sensitivities: the step's elimination is theirs.
+    /// Whether the settings are one linearly implicit Euler step per interval with the
+    /// backward-Euler sensitivities, whose elimination is the step's.
     fn implicit_step_yields(&self) -> bool {
         self.settings.scheme == Scheme::LinearImplicitEuler
             && self.settings.substeps == 1
@@ -828,8 +828,9 @@ impl<M> Integrated<M> {
     }
 
     /// [`DiscreteDynamics::step_factored_lanes`] with exact sensitivities: [`Self::exact_lanes`]
-    /// on each [`LOCKSTEP`] lanes, copied in and out of the caller's scattered storage (a few
-    /// microseconds against the lanes' hundreds).
+    /// on each [`LOCKSTEP`] lanes, copied in and out of the caller's scattered storage (at HyQ's
+    /// size 14 kB per lane each way, against the f_jac calls and 36 x 48 products of every
+    /// stage point).
     fn exact_scattered<const NX: usize, const NU: usize>(
         &self,
         x: &[&SVector<f64, NX>],
