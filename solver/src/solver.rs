@@ -1418,7 +1418,7 @@ struct TrialOutcome {
 /// same order, so the results are theirs bit for bit, whatever the scheduling. With `stats` each
 /// task also evaluates, before its rollout, its stages' terms of the cost slope q_x'dx + q_u'du
 /// (into `slope`, summed in stage order afterwards) and, with `auto_merit`, of lambda_max. With
-/// `sens`, steps that yield the sensitivities fill the trial's slots.
+/// `fill_sens`, steps that yield the sensitivities fill the trial's slots.
 #[allow(clippy::too_many_arguments)]
 fn trial_step<D, C, const NX: usize, const NU: usize>(
     pool: Option<&rayon::ThreadPool>,
@@ -1431,7 +1431,7 @@ fn trial_step<D, C, const NX: usize, const NU: usize>(
     stats: bool,
     auto_merit: bool,
     prepare: Option<usize>,
-    sens: bool,
+    fill_sens: bool,
 ) -> TrialOutcome
 where
     D: DiscreteDynamics<NX, NU>,
@@ -1459,7 +1459,7 @@ where
     // The next iteration (`prepare`: the number of this one) is prepared only by a first trial
     // in the pool, which also runs the forward sweep, from the sensitivities it yields.
     let next = match (prepare, next, pool) {
-        (Some(_), Some(next), Some(_)) if sweep && sens => {
+        (Some(_), Some(next), Some(_)) if sweep && fill_sens => {
             next.ready = false;
             Some(next)
         }
@@ -1499,14 +1499,15 @@ where
     // The intervals' slices, first interval first.
     let (dx, dx_end) = dx.split_at_mut(n);
     let dx_end = &mut dx_end[0];
-    let lockstep = dynamics.step_yields_sensitivities() && sens_trial.kept() && sens;
+    // The slots are kept only for dynamics whose steps yield the sensitivities.
+    let lockstep = fill_sens && sens_trial.kept();
     let mut models = next_models.map(|v| interval_slices(p, v));
     let tasks = interval_slices(p, &mut x_trial[..n])
         .zip(interval_slices(p, u_trial))
         .zip(interval_slices(p, d_trial))
         .zip(interval_slices(p, stage_cost))
         .zip(interval_slices(p, stage_slope))
-        .zip(sens_trial.intervals(p, sens))
+        .zip(sens_trial.intervals(p, fill_sens))
         .zip((0..m).map(move |_| models.as_mut().and_then(Iterator::next)))
         .enumerate()
         .map(
