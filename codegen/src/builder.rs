@@ -457,6 +457,20 @@ impl<'a> Builder<'a> {
                 }
             }
         });
+        let rate_rows_const = rate_rows(full.outputs(), layout).map(|(first, count, source)| {
+            let (first, count, source) = (
+                Literal::usize_unsuffixed(first),
+                Literal::usize_unsuffixed(count),
+                Literal::usize_unsuffixed(source),
+            );
+            quote! {
+                const RATE_ROWS: ::gnms_solver::RateRows = ::gnms_solver::RateRows {
+                    first: #first,
+                    count: #count,
+                    source: #source,
+                };
+            }
+        });
         // Blocks of stages, contiguous (`f_jac_block`) or scattered (`f_jac_scattered`, the solver's
         // lockstep rollouts), through the free `f_jac_block`'s lanes (the rest one by one).
         let f_jac_block_fn = f_jac_stats.block.then(|| {
@@ -615,6 +629,8 @@ impl<'a> Builder<'a> {
                 #f_jac_block_fn
 
                 #positions_fn
+
+                #rate_rows_const
             }
 
             /// The discrete model over control intervals of length `dt`: [`SUBSTEPS`] steps of [`SCHEME`]
@@ -696,5 +712,86 @@ impl<'a> Builder<'a> {
             contents,
             report,
         })
+    }
+}
+/// The longest run of A_c's rows that are constant unit rows e_(source + i)' with consecutive
+/// sources outside the run (first, count, source), as the solver's `ContinuousModel::RATE_ROWS`
+/// declares them: read off the traced graph, whose outputs are constants exactly where the
+/// derivative does not depend on the point (a mechanical model's q_j' = v_j).
+fn rate_rows(outputs: &[Operand], layout: Layout) -> Option<(usize, usize, usize)> {
+    let nx = layout.nx;
+    let unit_row = |i: usize| {
+        let mut source = None;
+        for j in 0..nx {
+            match outputs[layout.a().start + j * nx + i] {
+                Operand::Const(0.0) => {}
+                Operand::Const(c) if c == 1.0 && source.is_none() => source = Some(j),
+                _ => return None,
+            }
+        }
+        source
+    };
+    let sources: Vec<Option<usize>> = (0..nx).map(unit_row).collect();
+    let mut best: Option<(usize, usize, usize)> = None;
+    let mut i = 0;
+    while i < nx {
+        let Some(source) = sources[i] else {
+            i += 1;
+            continue;
+        };
+        let mut count = 1;
+        while i + count < nx && sources[i + count] == Some(source + count) {
+            count += 1;
+        }
+        let disjoint = source + count <= i || i + count <= source;
+        if disjoint && best.is_none_or(|(_, c, _)| count > c) {
+            best = Some((i, count, source));
+        }
+        i += count;
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The outputs of a 4-state, 1-control model whose A_c rows `rows[i]` are given as
+    /// constants (Some) or a traced value (None) per column.
+    fn outputs(rows: [[Option<f64>; 4]; 4]) -> Vec<Operand> {
+        let layout = Layout { nx: 4, nu: 1 };
+        let mut out = vec![Operand::Node(0); layout.len()];
+        for (i, row) in rows.iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
+                out[layout.a().start + j * 4 + i] = v.map_or(Operand::Node(1), Operand::Const);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn rate_rows_are_read_off_constant_unit_rows_of_a_c() {
+        let layout = Layout { nx: 4, nu: 1 };
+        let (o, z, t) = (Some(1.0), Some(0.0), None);
+        // q0' = v0, q1' = v1: both rows, sources 2 and 3.
+        let rows = [[z, z, o, z], [z, z, z, o], [t, t, t, t], [t, z, t, t]];
+        assert_eq!(rate_rows(&outputs(rows), layout), Some((0, 2, 2)));
+        // A traced entry (q1' = v1 + something of the state) or a constant that is not 1 ends
+        // the run; the longest run is kept.
+        let rows = [[z, z, o, z], [z, t, z, o], [t, t, t, t], [t, z, t, t]];
+        assert_eq!(rate_rows(&outputs(rows), layout), Some((0, 1, 2)));
+        let rows = [
+            [z, z, Some(2.0), z],
+            [z, z, z, z],
+            [t, t, t, t],
+            [t, z, t, t],
+        ];
+        assert_eq!(rate_rows(&outputs(rows), layout), None);
+        // Sources that are not consecutive start a new run; a row that is its own source (or whose
+        // run would overlap its sources) is no rate row of this kind.
+        let rows = [[z, z, o, z], [o, z, z, z], [t, t, t, t], [t, z, t, t]];
+        assert_eq!(rate_rows(&outputs(rows), layout), Some((0, 1, 2)));
+        let rows = [[o, z, z, z], [t, t, t, t], [t, t, t, t], [t, z, t, t]];
+        assert_eq!(rate_rows(&outputs(rows), layout), None);
     }
 }

@@ -12675,6 +12675,11 @@ impl ::gnms_solver::ContinuousModel<12, 6> for Arm6Model {
     fn positions(&self) -> usize {
         6
     }
+    const RATE_ROWS: ::gnms_solver::RateRows = ::gnms_solver::RateRows {
+        first: 0,
+        count: 6,
+        source: 6,
+    };
 }
 /// The discrete model over control intervals of length `dt`: [`SUBSTEPS`] steps of [`SCHEME`]
 /// with the exact sensitivities of the discrete map (the solver's integrator).

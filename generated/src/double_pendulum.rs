@@ -776,6 +776,11 @@ impl ::gnms_solver::ContinuousModel<4, 2> for DoublePendulumModel {
     fn positions(&self) -> usize {
         2
     }
+    const RATE_ROWS: ::gnms_solver::RateRows = ::gnms_solver::RateRows {
+        first: 0,
+        count: 2,
+        source: 2,
+    };
 }
 /// The discrete model over control intervals of length `dt`: [`SUBSTEPS`] steps of [`SCHEME`]
 /// with the exact sensitivities of the discrete map (the solver's integrator).

@@ -47654,6 +47654,11 @@ impl ::gnms_solver::ContinuousModel<36, 12> for HyqModel {
     fn positions(&self) -> usize {
         18
     }
+    const RATE_ROWS: ::gnms_solver::RateRows = ::gnms_solver::RateRows {
+        first: 6,
+        count: 12,
+        source: 24,
+    };
 }
 /// The discrete model over control intervals of length `dt`: [`SUBSTEPS`] steps of [`SCHEME`]
 /// with the exact sensitivities of the discrete map (the solver's integrator).

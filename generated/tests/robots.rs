@@ -3,7 +3,7 @@
 //! `tests/codegen_robots_check_derivatives.rs`: this crate cannot depend on the generator.)
 
 use gnms_generated::{arm6, double_pendulum, hyq};
-use gnms_solver::{ContinuousModel, DiscreteDynamics};
+use gnms_solver::{ContinuousModel, DiscreteDynamics, RateRows};
 
 /// Compiles only if `M` is a continuous model with these dimensions.
 fn continuous<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(_: &M) {}
@@ -55,4 +55,32 @@ fn hyq_f_jac_returns_the_same_f() {
     }
     // The point is not trivial: the trunk and the joints accelerate.
     assert!(f1[18..].iter().any(|v| v.abs() > 0.1), "{f1:?}");
+}
+
+/// Each robot's joint angles have their velocities as rates, which the generator reads off the
+/// traced graph (`ContinuousModel::RATE_ROWS`): HyQ's 12 after its 6 base coordinates, with the
+/// joint velocities after the base's 6; the arm's and the pendulum's all. And they hold in A_c at
+/// a state where it is dense elsewhere, so the backward-Euler elimination takes the reduced system.
+#[test]
+fn robots_declare_their_joint_rate_rows_and_they_hold() {
+    fn holds<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(m: &M) -> bool {
+        let x = nalgebra::SVector::<f64, NX>::from_fn(|i, _| 0.3 * (i as f64 * 0.7).sin() + 0.1);
+        let u = nalgebra::SVector::<f64, NU>::from_fn(|i, _| (i as f64 * 1.3).cos());
+        let (mut a, mut b) = (nalgebra::SMatrix::zeros(), nalgebra::SMatrix::zeros());
+        m.f_jac(&x, &u, &mut a, &mut b);
+        M::RATE_ROWS.hold(&a)
+    }
+    let rates = |first, count, source| RateRows {
+        first,
+        count,
+        source,
+    };
+    assert_eq!(hyq::HyqModel::RATE_ROWS, rates(6, 12, 24));
+    assert_eq!(arm6::Arm6Model::RATE_ROWS, rates(0, 6, 6));
+    assert_eq!(
+        double_pendulum::DoublePendulumModel::RATE_ROWS,
+        rates(0, 2, 2)
+    );
+    assert!(holds(&hyq::HyqModel) && holds(&arm6::Arm6Model));
+    assert!(holds(&double_pendulum::DoublePendulumModel));
 }

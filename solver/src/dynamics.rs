@@ -6,6 +6,56 @@
 
 use nalgebra::{SMatrix, SVector};
 
+/// A run of `count` states that are exactly the rates of as many others: x'_(first + i) =
+/// x_(source + i), so that rows first..first + count of A_c are the unit rows e_(source + i)'. A
+/// mechanical model's joint angles and their velocities (q_j' = v_j) are such a run. Solving
+/// (I - h A_c) y = g, those rows say y_(first + i) = g_(first + i) + h y_(source + i): what remains
+/// is the Schur complement of the other NX - count states, and the backward-Euler elimination
+/// solves only that (HyQ: 24 of its 36 states).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RateRows {
+    pub first: usize,
+    pub count: usize,
+    pub source: usize,
+}
+
+impl RateRows {
+    /// No rate rows.
+    pub const NONE: Self = Self {
+        first: 0,
+        count: 0,
+        source: 0,
+    };
+
+    /// Whether both runs lie within `nx` states and do not overlap (the source states are among
+    /// the ones the reduced system solves for).
+    pub const fn fits(&self, nx: usize) -> bool {
+        self.count == 0
+            || self.first + self.count <= nx
+                && self.source + self.count <= nx
+                && (self.source + self.count <= self.first
+                    || self.first + self.count <= self.source)
+    }
+
+    /// Whether A_c's declared rows are exactly their unit rows.
+    pub fn hold<const NX: usize>(&self, a_c: &SMatrix<f64, NX, NX>) -> bool {
+        self.hold_in(&a_c.data.0)
+    }
+
+    /// [`Self::hold`] on A_c's columns.
+    #[inline(always)]
+    pub(crate) fn hold_in<const NX: usize>(&self, a_c: &[[f64; NX]; NX]) -> bool {
+        let mut hold = self.fits(NX);
+        for (j, col) in a_c.iter().enumerate() {
+            let rows = col.get(self.first..self.first + self.count).unwrap_or(&[]);
+            for (i, &v) in rows.iter().enumerate() {
+                hold &= v == if j == self.source + i { 1.0 } else { 0.0 };
+            }
+        }
+        hold
+    }
+}
+
 /// A continuous-time model x' = f(x, u) with its Jacobians A_c = df/dx and B_c = df/du.
 ///
 /// `Sync` because rollouts of the shooting intervals run on several threads at once.
@@ -29,6 +79,15 @@ pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
     fn positions(&self) -> usize {
         0
     }
+
+    /// The states that are rates of others ([`RateRows`]), which the backward-Euler elimination
+    /// then leaves out of the system it solves; [`RateRows::NONE`], the default, declares none.
+    /// A declaration must fit the states (a compile-time error otherwise) and is tested on every
+    /// A_c the elimination sees: where a declared row is not its unit row, the full elimination
+    /// runs, so a wrong declaration costs time, not accuracy. An associated constant rather than a
+    /// method so that the reduced elimination's loops have trip counts known at compile time; that
+    /// makes the trait not `dyn`-compatible (the solver only uses it generically).
+    const RATE_ROWS: RateRows = RateRows::NONE;
 
     /// f, A_c and B_c at several states, input i's into `xdot[i]`, `a_c[i]`, `b_c[i]` (the five
     /// slices have one length): the solver linearises blocks of stages. By default [`Self::f_jac`]

@@ -23,7 +23,9 @@
 //!
 //! Everything lives on the stack in fixed-size nalgebra types: no allocation per step.
 
-use crate::dynamics::{factored_one_by_one, lanes_one_by_one, ContinuousModel, DiscreteDynamics};
+use crate::dynamics::{
+    factored_one_by_one, lanes_one_by_one, ContinuousModel, DiscreteDynamics, RateRows,
+};
 use crate::kernels::{add_scaled_plus, madd, mul_nn, rk4_final, scaled_plus, Accum, Isa};
 use nalgebra::{SMatrix, SVector};
 
@@ -193,7 +195,7 @@ fn implicit_euler_from<M: ContinuousModel<NX, NU>, const NX: usize, const NU: us
         }
         *b *= h;
         let mut r = f;
-        if gauss_jordan(a, &mut r, lead, Some(h)) {
+        if shifted_inverse::<M, NX, NU, 1>(a, &mut r, lead, h) {
             return x + r * h;
         }
     }
@@ -451,28 +453,36 @@ fn prod_u_into<const NX: usize, const NU: usize>(
 /// The pivots are taken [`GJ_BLOCK`] at a time (see [`gauss_jordan_block`]): one pass over the other
 /// columns per block instead of one per pivot, the same operations in the same order, so the result
 /// is bit for bit that of one pivot at a time.
+///
+/// With `n` < NX the system is the leading n x n block of `m` and of every column's first n rows
+/// (the rest of each column is not read, `largest` aside): its n pivots turn columns 0..n into
+/// the inverse, and the other NX - n columns of `m` are right-hand sides like those of `rhs`
+/// ([`shifted_inverse`]'s reduced system). A constant of the monomorphised caller, n makes every
+/// loop's trip count known: counted at run time, the loops compiled to half-width and scalar code.
 #[inline(always)]
 fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
     m: &mut [[f64; NX]; NX],
     rhs: &mut [[f64; NX]; NU],
     lead: usize,
+    n: usize,
+    largest: f64,
 ) -> bool {
-    // Pivots at or below round-off of the largest entry mean a (numerically) singular m; a NaN
-    // entry, skipped here, still ends in a non-finite pivot.
-    let tiny = NX as f64 * f64::EPSILON * largest_abs::<32>(m.as_flattened());
+    // Pivots at or below round-off of the largest entry, `largest` = max |m_ij| (NaN skipped),
+    // mean a (numerically) singular m; a NaN entry still ends in a non-finite pivot.
+    let tiny = n as f64 * f64::EPSILON * largest;
     let mut perm = [0usize; NX];
-    let lead = lead.min(NX);
+    let lead = lead.min(n);
     let mut k0 = 0;
-    while k0 < NX {
+    while k0 < n {
         // The leading rows are pivoted among themselves: a block never straddles `lead`.
-        let end = if k0 < lead { lead } else { NX };
+        let end = if k0 < lead { lead } else { n };
         let sparse = k0 < lead;
         let ok = match end - k0 {
-            1 => gauss_jordan_block::<NX, NU, 1, FMA>(m, rhs, k0, end, sparse, tiny, &mut perm),
-            2 => gauss_jordan_block::<NX, NU, 2, FMA>(m, rhs, k0, end, sparse, tiny, &mut perm),
-            3 => gauss_jordan_block::<NX, NU, 3, FMA>(m, rhs, k0, end, sparse, tiny, &mut perm),
+            1 => gauss_jordan_block::<NX, NU, 1, FMA>(m, rhs, k0, end, n, sparse, tiny, &mut perm),
+            2 => gauss_jordan_block::<NX, NU, 2, FMA>(m, rhs, k0, end, n, sparse, tiny, &mut perm),
+            3 => gauss_jordan_block::<NX, NU, 3, FMA>(m, rhs, k0, end, n, sparse, tiny, &mut perm),
             _ => gauss_jordan_block::<NX, NU, GJ_BLOCK, FMA>(
-                m, rhs, k0, end, sparse, tiny, &mut perm,
+                m, rhs, k0, end, n, sparse, tiny, &mut perm,
             ),
         };
         if !ok {
@@ -480,7 +490,7 @@ fn gauss_jordan_body<const NX: usize, const NU: usize, const FMA: bool>(
         }
         k0 += GJ_BLOCK.min(end - k0);
     }
-    for k in (0..NX).rev() {
+    for k in (0..n).rev() {
         if perm[k] != k {
             m.swap(k, perm[k]);
         }
@@ -544,11 +554,13 @@ const GJ_BLOCK: usize = 3;
 /// has made their columns dense, and there the test cost more than it saved (HyQ's velocity blocks,
 /// the dense benchmark).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)] // the elimination's private step; its state is the body's loop
 fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FMA: bool>(
     m: &mut [[f64; NX]; NX],
     rhs: &mut [[f64; NX]; NU],
     k0: usize,
     end: usize,
+    n: usize,
     sparse: bool,
     tiny: f64,
     perm: &mut [usize; NX],
@@ -578,7 +590,7 @@ fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FM
             return false;
         }
         inv[i] = 1.0 / pivot;
-        f[i] = m[k];
+        f[i][..n].copy_from_slice(&m[k][..n]);
         f[i][k] = 0.0;
         for j in (k0..k0 + B).filter(|&j| j != k) {
             let col = &mut m[j];
@@ -588,12 +600,12 @@ fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FM
                 continue;
             }
             let t = col[k] * inv[i];
-            for r in 0..NX {
+            for r in 0..n {
                 col[r] = madd::<FMA>(-f[i][r], t, col[r]);
             }
             col[k] = t;
         }
-        for (c, fr) in m[k].iter_mut().zip(&f[i]) {
+        for (c, fr) in m[k][..n].iter_mut().zip(&f[i][..n]) {
             *c = -fr * inv[i];
         }
         m[k][k] = inv[i];
@@ -614,7 +626,7 @@ fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FM
                 .fold(0u64, |a, v| a | v.to_bits() << 1)
                 != 0
         {
-            gauss_jordan_update::<NX, B, FMA>(col, &f, &inv, k0);
+            gauss_jordan_update::<NX, B, FMA>(col, &f, &inv, k0, n);
         }
     }
     true
@@ -627,6 +639,7 @@ fn gauss_jordan_update<const NX: usize, const B: usize, const FMA: bool>(
     f: &[[f64; NX]; B],
     inv: &[f64; B],
     k0: usize,
+    n: usize,
 ) {
     let mut carried = [0.0f64; B];
     carried.copy_from_slice(&col[k0..k0 + B]);
@@ -640,7 +653,7 @@ fn gauss_jordan_update<const NX: usize, const B: usize, const FMA: bool>(
         }
         carried[i] = t[i];
     }
-    for r in 0..NX {
+    for r in 0..n {
         let mut v = col[r];
         for i in 0..B {
             v = madd::<FMA>(-f[i][r], t[i], v);
@@ -664,10 +677,113 @@ fn identity_minus<const NX: usize>(m: &mut [[f64; NX]; NX], h: f64) {
     }
 }
 
+/// `dst`'s first NX - count rows := c `col` over the states other than the rate rows, in order.
+#[inline(always)]
+fn gather_others<const NX: usize>(dst: &mut [f64; NX], col: &[f64; NX], c: f64, rates: RateRows) {
+    let RateRows { first, count, .. } = rates;
+    for k in 0..first {
+        dst[k] = c * col[k];
+    }
+    for k in first..NX - count {
+        dst[k] = c * col[k + count];
+    }
+}
+
+/// m := (I - h m)^-1 and rhs := (I - h m)^-1 rhs through the rate rows' Schur complement (see
+/// [`RateRows`]; they must hold in m). With o the other n = NX - count states, r the rate rows and
+/// C = -h A_c[o, r], the reduced system is S = (I - h A_c)[o, o] + h C P, where P moves column i to
+/// source i's, with right-hand sides -C (for the inverse's r columns) and g_o - C g_r. S is built
+/// packed in the leading rows and columns of a copy, C's columns after its n; the leading rows'
+/// restriction counts only the other states among them. Then row first + i of the solution is
+/// its g row plus h times row source + i (the identity's row for the inverse). False when S is
+/// singular, and so is I - h A_c (det(I - h A_c) = det S); `m` and `rhs` are then untouched.
+/// None, with both untouched, when the rate rows do not hold in m (tested here, in the vector
+/// width of the variant: compiled for the baseline, the test took a tenth of the step).
+#[inline(always)]
+fn rate_rows_body<const NX: usize, const NU: usize, const FMA: bool>(
+    m: &mut [[f64; NX]; NX],
+    rhs: &mut [[f64; NX]; NU],
+    lead: usize,
+    h: f64,
+    rates: RateRows,
+) -> Option<bool> {
+    if !rates.hold_in(m) {
+        return None;
+    }
+    let RateRows {
+        first,
+        count,
+        source,
+    } = rates;
+    let (n, end) = (NX - count, first + count);
+    let packed = |state: usize| if state < first { state } else { state - count };
+    let mut s = [[0.0f64; NX]; NX];
+    let mut r = [[0.0f64; NX]; NU];
+    for (l, col) in s[..n].iter_mut().enumerate() {
+        let j = if l < first { l } else { l + count };
+        gather_others(col, &m[j], -h, rates);
+        col[l] += 1.0;
+    }
+    let (sys, minus_c) = s.split_at_mut(n);
+    for (i, c) in minus_c.iter_mut().enumerate() {
+        gather_others(c, &m[first + i], h, rates);
+        let col = &mut sys[packed(source + i)];
+        for k in 0..n {
+            col[k] = madd::<FMA>(-h, c[k], col[k]);
+        }
+    }
+    for (rq, g) in r.iter_mut().zip(rhs.iter()) {
+        gather_others(rq, g, 1.0, rates);
+        for (c, gi) in minus_c.iter().zip(&g[first..end]) {
+            for k in 0..n {
+                rq[k] = madd::<FMA>(c[k], *gi, rq[k]);
+            }
+        }
+    }
+    // max |S_ij| and |C_ij|, the unused rows' zeros included: a running maximum per row of the
+    // n in use compiled to scalars reassembled into vectors every column, 3 times slower.
+    let largest = largest_abs::<32>(s.as_flattened());
+    let lead = lead.min(first) + lead.saturating_sub(end);
+    if !gauss_jordan_body::<NX, NU, FMA>(&mut s, &mut r, lead, n, largest) {
+        return Some(false);
+    }
+    // Each entry stored once, from the packed solution alone: rows read back from stores of
+    // another width just before wait for them (store forwarding fails), a tenth of the step.
+    let src = packed(source);
+    for (j, dst) in m.iter_mut().enumerate() {
+        let l = if j < first {
+            j
+        } else if j < end {
+            n + j - first
+        } else {
+            j - count
+        };
+        let col = &s[l];
+        dst[..first].copy_from_slice(&col[..first]);
+        for i in 0..count {
+            dst[first + i] = h * col[src + i];
+        }
+        dst[end..].copy_from_slice(&col[first..n]);
+        if (first..end).contains(&j) {
+            dst[j] += 1.0;
+        }
+    }
+    for (g, rq) in rhs.iter_mut().zip(&r) {
+        for i in 0..count {
+            g[first + i] = madd::<FMA>(h, rq[src + i], g[first + i]);
+        }
+        g[..first].copy_from_slice(&rq[..first]);
+        g[end..].copy_from_slice(&rq[first..n]);
+    }
+    Some(true)
+}
+
 /// The compiled variants of [`gauss_jordan_body`], as in [`crate::kernels`]: baseline, AVX2 + FMA and
 /// AVX-512, chosen at run time; with `shift` = Some(h), m := I - h m first ([`identity_minus`]).
+/// And those of [`rate_rows_body`] with a model's [`ContinuousModel::RATE_ROWS`], a constant in
+/// each instance.
 macro_rules! gauss_jordan_variant {
-    ($name:ident, $fma:literal $(, $feat:literal)?) => {
+    ($name:ident, $rates:ident, $fma:literal $(, $feat:literal)?) => {
         $(#[target_feature(enable = $feat)])?
         fn $name<const NX: usize, const NU: usize>(
             m: &mut [[f64; NX]; NX],
@@ -678,15 +794,70 @@ macro_rules! gauss_jordan_variant {
             if let Some(h) = shift {
                 identity_minus(m, h);
             }
-            gauss_jordan_body::<NX, NU, $fma>(m, rhs, lead)
+            let largest = largest_abs::<32>(m.as_flattened());
+            gauss_jordan_body::<NX, NU, $fma>(m, rhs, lead, NX, largest)
+        }
+
+        $(#[target_feature(enable = $feat)])?
+        fn $rates<M, const NX: usize, const MU: usize, const NU: usize>(
+            m: &mut [[f64; NX]; NX],
+            rhs: &mut [[f64; NX]; NU],
+            lead: usize,
+            h: f64,
+        ) -> Option<bool>
+        where
+            M: ContinuousModel<NX, MU>,
+        {
+            rate_rows_body::<NX, NU, $fma>(m, rhs, lead, h, M::RATE_ROWS)
         }
     };
 }
-gauss_jordan_variant!(gauss_jordan_baseline, false);
+gauss_jordan_variant!(gauss_jordan_baseline, rate_rows_baseline, false);
 #[cfg(target_arch = "x86_64")]
-gauss_jordan_variant!(gauss_jordan_avx2, true, "avx2,fma");
+gauss_jordan_variant!(gauss_jordan_avx2, rate_rows_avx2, true, "avx2,fma");
 #[cfg(target_arch = "x86_64")]
-gauss_jordan_variant!(gauss_jordan_avx512, true, "avx512f,avx2,fma");
+gauss_jordan_variant!(
+    gauss_jordan_avx512,
+    rate_rows_avx512,
+    true,
+    "avx512f,avx2,fma"
+);
+
+/// A_c := (I - h A_c)^-1 and rhs := (I - h A_c)^-1 rhs, the first `lead` pivots among the first
+/// `lead` rows; false when the matrix (or with `lead` > 0 its leading block) is singular. Where
+/// the model's [`ContinuousModel::RATE_ROWS`] hold in this A_c, through their Schur complement
+/// ([`rate_rows_body`]: at HyQ's 36 states a 24-state system), else by [`gauss_jordan`].
+fn shifted_inverse<M, const NX: usize, const MU: usize, const NU: usize>(
+    a: &mut SMatrix<f64, NX, NX>,
+    rhs: &mut SMatrix<f64, NX, NU>,
+    lead: usize,
+    h: f64,
+) -> bool
+where
+    M: ContinuousModel<NX, MU>,
+{
+    const {
+        assert!(
+            M::RATE_ROWS.fits(NX),
+            "ContinuousModel::RATE_ROWS must lie within the states and not overlap its sources"
+        )
+    };
+    if M::RATE_ROWS.count > 0 {
+        let (m, rhs) = (&mut a.data.0, &mut rhs.data.0);
+        let reduced = match Isa::detect() {
+            // SAFETY: as in [`gauss_jordan`].
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { rate_rows_avx512::<M, NX, MU, NU>(m, rhs, lead, h) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { rate_rows_avx2::<M, NX, MU, NU>(m, rhs, lead, h) },
+            _ => rate_rows_baseline::<M, NX, MU, NU>(m, rhs, lead, h),
+        };
+        if let Some(solved) = reduced {
+            return solved;
+        }
+    }
+    gauss_jordan(a, rhs, lead, Some(h))
+}
 
 /// m := m^-1 and rhs := m^-1 rhs (see [`gauss_jordan_body`]) with the best variant of this CPU, the
 /// first `lead` pivots taken among the first `lead` rows; false when m is singular or, with `lead` > 0,
@@ -786,13 +957,16 @@ impl<M> Integrated<M> {
         b: &mut SMatrix<f64, NX, NU>,
         lead: usize,
         factored: bool,
-    ) -> bool {
+    ) -> bool
+    where
+        M: ContinuousModel<NX, NU>,
+    {
         let dt = self.settings.dt;
         *b *= dt;
         if factored {
-            gauss_jordan(a, &mut SMatrix::<f64, NX, 0>::zeros(), lead, Some(dt))
+            shifted_inverse::<M, NX, NU, 0>(a, &mut SMatrix::zeros(), lead, dt)
         } else {
-            gauss_jordan(a, b, lead, Some(dt))
+            shifted_inverse::<M, NX, NU, NU>(a, b, lead, dt)
         }
     }
 
@@ -1488,12 +1662,18 @@ mod tests {
             let (mut a, mut b) = (m.data.0, rhs.data.0);
             let (mut a_ref, mut b_ref) = (m.data.0, rhs.data.0);
             if fma {
-                assert!(gauss_jordan_body::<37, 5, true>(&mut a, &mut b, lead));
+                let largest = largest_abs::<32>(a.as_flattened());
+                assert!(gauss_jordan_body::<37, 5, true>(
+                    &mut a, &mut b, lead, 37, largest
+                ));
                 assert!(one_pivot_at_a_time::<37, 5, true>(
                     &mut a_ref, &mut b_ref, lead
                 ));
             } else {
-                assert!(gauss_jordan_body::<37, 5, false>(&mut a, &mut b, lead));
+                let largest = largest_abs::<32>(a.as_flattened());
+                assert!(gauss_jordan_body::<37, 5, false>(
+                    &mut a, &mut b, lead, 37, largest
+                ));
                 assert!(one_pivot_at_a_time::<37, 5, false>(
                     &mut a_ref, &mut b_ref, lead
                 ));
@@ -1581,6 +1761,146 @@ mod tests {
         assert!(ra_full < 1e-12 && rb_full < 1e-12);
         assert!((a - a_full).amax() < 1e-12 * a_full.amax());
         assert!((b - b_full).amax() < 1e-12 * b_full.amax());
+    }
+
+    /// A linear mechanical model with rate rows: x = (q_b (2), q_j (6), v_b (2), v_j (6)), q_j' =
+    /// v_j exactly, the base's rates mixing its velocities and depending on q_b, stiff velocity
+    /// rows (as HyQ's contacts).
+    fn rated_a_c() -> SMatrix<f64, 16, 16> {
+        SMatrix::from_fn(|i, j| {
+            let w = ((i * 7 + j * 11) % 13) as f64 / 6.0 - 1.0;
+            match (i, j) {
+                (0..2, 0..8) => (i == 0 && j == 1) as u8 as f64 * 0.5 * w,
+                (0..2, _) => w,
+                (2..8, _) => (j == i + 8) as u8 as f64,
+                (_, 0..8) => 4e4 * w,
+                _ => 300.0 * w,
+            }
+        })
+    }
+
+    /// [`rated_a_c`]'s model, declaring its rate rows when `RATED`.
+    struct Rated16<const RATED: bool>;
+
+    impl<const RATED: bool> ContinuousModel<16, 4> for Rated16<RATED> {
+        fn f(&self, x: &SVector<f64, 16>, u: &SVector<f64, 4>) -> SVector<f64, 16> {
+            rated_a_c() * x + mechanical_system().1 * u
+        }
+        fn f_jac(
+            &self,
+            x: &SVector<f64, 16>,
+            u: &SVector<f64, 4>,
+            a_c: &mut SMatrix<f64, 16, 16>,
+            b_c: &mut SMatrix<f64, 16, 4>,
+        ) -> SVector<f64, 16> {
+            (*a_c, *b_c) = (rated_a_c(), mechanical_system().1);
+            self.f(x, u)
+        }
+        fn positions(&self) -> usize {
+            8
+        }
+        const RATE_ROWS: RateRows = if RATED {
+            RateRows {
+                first: 2,
+                count: 6,
+                source: 10,
+            }
+        } else {
+            RateRows::NONE
+        };
+    }
+
+    #[test]
+    fn rate_rows_declare_what_they_must_and_are_tested_on_every_a_c() {
+        let r = Rated16::<true>::RATE_ROWS;
+        assert!(r.fits(16) && !r.fits(15) && RateRows::NONE.fits(0));
+        let overlapping = RateRows { source: 7, ..r };
+        assert!(!overlapping.fits(16));
+        let mut a_c = rated_a_c();
+        assert!(r.hold(&a_c) && !overlapping.hold(&a_c));
+        a_c[(5, 0)] = 1e-300;
+        assert!(!r.hold(&a_c));
+        a_c[(5, 0)] = 0.0;
+        a_c[(5, 13)] = 1.0 + f64::EPSILON;
+        assert!(!r.hold(&a_c));
+    }
+
+    #[test]
+    fn the_rate_rows_schur_complement_gives_the_full_eliminations_inverse_and_solutions() {
+        let h = 4e-3;
+        let g = mechanical_system().1 * 0.7 + SMatrix::<f64, 16, 4>::repeat(0.1);
+        let shifted = SMatrix::<f64, 16, 16>::identity() - rated_a_c() * h;
+        for lead in [0, 3, 8] {
+            let (mut a, mut b) = (rated_a_c(), g);
+            assert!(shifted_inverse::<Rated16<true>, 16, 4, 4>(
+                &mut a, &mut b, lead, h
+            ));
+            let (mut a_full, mut b_full) = (rated_a_c(), g);
+            assert!(shifted_inverse::<Rated16<false>, 16, 4, 4>(
+                &mut a_full,
+                &mut b_full,
+                lead,
+                h
+            ));
+            let residual = (shifted * a - SMatrix::<f64, 16, 16>::identity()).amax();
+            assert!(residual < 1e-12, "lead {lead}: residual {residual:e}");
+            assert!((shifted * b - g).amax() < 1e-12 * g.amax(), "lead {lead}");
+            assert!((a - a_full).amax() < 1e-12 * a_full.amax(), "lead {lead}");
+            assert!((b - b_full).amax() < 1e-12 * b_full.amax(), "lead {lead}");
+            // One right-hand side and none: the same inverse bit for bit (pivots depend on the
+            // matrix alone).
+            let (mut a1, mut f) = (rated_a_c(), g.column(2).into_owned());
+            assert!(shifted_inverse::<Rated16<true>, 16, 4, 1>(
+                &mut a1, &mut f, lead, h
+            ));
+            let (mut a0, mut none) = (rated_a_c(), SMatrix::<f64, 16, 0>::zeros());
+            assert!(shifted_inverse::<Rated16<true>, 16, 4, 0>(
+                &mut a0, &mut none, lead, h
+            ));
+            assert_eq!(bits(&a1.data.0), bits(&a.data.0));
+            assert_eq!(bits(&a0.data.0), bits(&a.data.0));
+            assert_eq!(bits(&f.data.0), bits(&[b.column(2).into_owned().data.0[0]]));
+        }
+    }
+
+    #[test]
+    fn a_declared_rate_row_that_does_not_hold_takes_the_full_elimination() {
+        let h = 4e-3;
+        let mut a_c = rated_a_c();
+        a_c[(4, 3)] = 0.25;
+        let (mut a, mut b) = (a_c, mechanical_system().1);
+        assert!(shifted_inverse::<Rated16<true>, 16, 4, 4>(
+            &mut a, &mut b, 8, h
+        ));
+        let (mut a_full, mut b_full) = (a_c, mechanical_system().1);
+        assert!(gauss_jordan(&mut a_full, &mut b_full, 8, Some(h)));
+        assert_eq!(bits(&a.data.0), bits(&a_full.data.0));
+        assert_eq!(bits(&b.data.0), bits(&b_full.data.0));
+    }
+
+    #[test]
+    fn a_singular_reduced_system_fails_and_leaves_its_inputs_untouched() {
+        // Velocity row 9 := row 8 of I - h A_c (their A_c rows equal, the diagonal's 1 excepted).
+        let h = 4e-3;
+        let mut a_c = rated_a_c();
+        for j in 0..16 {
+            a_c[(9, j)] = a_c[(8, j)];
+        }
+        a_c[(9, 8)] -= 1.0 / h;
+        a_c[(9, 9)] += 1.0 / h;
+        let b = mechanical_system().1;
+        for lead in [0, 8] {
+            let (mut a, mut bb) = (a_c, b);
+            assert!(!shifted_inverse::<Rated16<true>, 16, 4, 4>(
+                &mut a, &mut bb, lead, h
+            ));
+            assert_eq!(
+                (bits(&a.data.0), bits(&bb.data.0)),
+                (bits(&a_c.data.0), bits(&b.data.0))
+            );
+            let (mut a, mut bb) = (a_c, b);
+            assert!(!gauss_jordan(&mut a, &mut bb, lead, Some(h)), "lead {lead}");
+        }
     }
 
     /// A leading block that is singular while the whole matrix is not: the restricted elimination

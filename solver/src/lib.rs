@@ -19,7 +19,7 @@ pub mod solver;
 pub mod variant;
 
 pub use cost::{Cost, QuadraticTrackingCost, StageHessian, StageQuadratic, TerminalQuadratic};
-pub use dynamics::{ContinuousModel, DiscreteDynamics};
+pub use dynamics::{ContinuousModel, DiscreteDynamics, RateRows};
 pub use error::SolverError;
 pub use integrator::{Integrated, IntegratorError, IntegratorSettings, Scheme, Sensitivity};
 pub use nmpc::{
