@@ -82,9 +82,9 @@ pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
 
     /// The states that are rates of others ([`RateRows`]), which the backward-Euler elimination
     /// then leaves out of the system it solves; [`RateRows::NONE`], the default, declares none.
-    /// A declaration must fit the states (a compile-time error otherwise) and is tested on every
-    /// A_c the elimination sees: where a declared row is not its unit row, the full elimination
-    /// runs, so a wrong declaration costs time, not accuracy. An associated constant rather than a
+    /// A declaration must fit the states (else the elimination's instance fails to compile) and
+    /// is tested on every A_c the elimination sees: where a declared row is not its unit row, the
+    /// full elimination runs, so a wrong declaration costs time, not accuracy. An associated constant rather than a
     /// method so that the reduced elimination's loops have trip counts known at compile time; that
     /// makes the trait not `dyn`-compatible (the solver only uses it generically).
     const RATE_ROWS: RateRows = RateRows::NONE;
@@ -114,7 +114,7 @@ pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
     /// [`Self::f_jac`] one after the other; generated models run every four inputs in the lanes of
     /// their emitted lane instance (the same values bit for bit). Slices of references rather than a
     /// const-generic method: one compiled instance in the model's crate, which the contiguous
-    /// [`Self::f_jac_block`] shares, and the trait stays `dyn`-compatible.
+    /// [`Self::f_jac_block`] shares.
     fn f_jac_scattered(
         &self,
         x: &[&SVector<f64, NX>],
