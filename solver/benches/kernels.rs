@@ -10,7 +10,7 @@ use gnms_solver::cost::{StageHessian, StageQuadratic, TerminalQuadratic};
 use gnms_solver::integrator::{Integrated, IntegratorSettings, Sensitivity};
 use gnms_solver::kernels::{self, Accum, Isa, StageInput, StageOutput};
 use gnms_solver::lq::{backward_sweep, factor_regularised, LqProblem, LqSolution};
-use gnms_solver::{ContinuousModel, DiscreteDynamics};
+use gnms_solver::{ContinuousModel, DiscreteDynamics, RateRows};
 use nalgebra::{SMatrix, SVector};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -366,13 +366,24 @@ fn stage(c: &mut Criterion) {
 }
 
 /// A model whose Jacobians are fixed matrices: what remains of its backward-Euler sensitivities is
-/// the elimination of I - dt A_c with the right-hand sides dt B_c.
-struct FixedJacobians {
+/// the elimination of I - dt A_c with the right-hand sides dt B_c. With `RATED`, it declares
+/// HyQ's rate rows (states 6..18 the rates of 24..36), which its A_c must then have.
+struct FixedJacobians<const RATED: bool> {
     a_c: Mxx,
     b_c: Mxu,
 }
 
-impl ContinuousModel<NX, NU> for FixedJacobians {
+impl<const RATED: bool> ContinuousModel<NX, NU> for FixedJacobians<RATED> {
+    const RATE_ROWS: RateRows = if RATED {
+        RateRows {
+            first: 6,
+            count: 12,
+            source: 24,
+        }
+    } else {
+        RateRows::NONE
+    };
+
     fn f(&self, x: &SVector<f64, NX>, _u: &SVector<f64, NU>) -> SVector<f64, NX> {
         *x
     }
@@ -391,22 +402,42 @@ impl ContinuousModel<NX, NU> for FixedJacobians {
 }
 
 fn backward_euler(c: &mut Criterion) {
-    // dt A_c of order one: rows are interchanged at many pivots.
-    let model = FixedJacobians {
-        a_c: rnd::<NX, NX>(7) * 250.0,
-        b_c: rnd::<NX, NU>(8),
-    };
     let settings = IntegratorSettings {
         sensitivity: Sensitivity::BackwardEulerApprox,
         ..IntegratorSettings::rk4(0.004)
     };
-    let step = Integrated::new(model, settings).expect("dt > 0");
+    // dt A_c of order one: rows are interchanged at many pivots.
+    let (a_c, b_c) = (rnd::<NX, NX>(7) * 250.0, rnd::<NX, NU>(8));
+    let dense = Integrated::new(FixedJacobians::<false> { a_c, b_c }, settings).expect("dt > 0");
+    // The same with HyQ's joint-angle rows (q_j' = v_j): the full elimination, and the rate rows'
+    // 24-state Schur complement.
+    let mut rated_a_c = a_c;
+    for i in 6..18 {
+        rated_a_c.row_mut(i).fill(0.0);
+        rated_a_c[(i, i + 18)] = 1.0;
+    }
+    let full = FixedJacobians::<false> {
+        a_c: rated_a_c,
+        b_c,
+    };
+    let reduced = FixedJacobians::<true> {
+        a_c: rated_a_c,
+        b_c,
+    };
+    let full = Integrated::new(full, settings).expect("dt > 0");
+    let reduced = Integrated::new(reduced, settings).expect("dt > 0");
     let (x, u) = (SVector::<f64, NX>::zeros(), SVector::<f64, NU>::zeros());
     let (mut a, mut b) = (Mxx::zeros(), Mxu::zeros());
     let mut g = c.benchmark_group("backward_euler_36_12");
     g.throughput(Throughput::Elements((2 * NX * NX * (NX + NU)) as u64));
     g.bench_function("elimination", |bn| {
-        bn.iter(|| step.sensitivities(0, black_box(&x), black_box(&u), &mut a, &mut b))
+        bn.iter(|| dense.sensitivities(0, black_box(&x), black_box(&u), &mut a, &mut b))
+    });
+    g.bench_function("elimination_rate_rows/full", |bn| {
+        bn.iter(|| full.sensitivities(0, black_box(&x), black_box(&u), &mut a, &mut b))
+    });
+    g.bench_function("elimination_rate_rows/reduced", |bn| {
+        bn.iter(|| reduced.sensitivities(0, black_box(&x), black_box(&u), &mut a, &mut b))
     });
     g.finish();
 }
