@@ -39,14 +39,8 @@ impl RateRows {
 
     /// Whether A_c's declared rows are exactly their unit rows.
     pub fn hold<const NX: usize>(&self, a_c: &SMatrix<f64, NX, NX>) -> bool {
-        self.hold_in(&a_c.data.0)
-    }
-
-    /// [`Self::hold`] on A_c's columns.
-    #[inline(always)]
-    pub(crate) fn hold_in<const NX: usize>(&self, a_c: &[[f64; NX]; NX]) -> bool {
         let mut hold = self.fits(NX);
-        for (j, col) in a_c.iter().enumerate() {
+        for (j, col) in a_c.data.0.iter().enumerate() {
             let rows = col.get(self.first..self.first + self.count).unwrap_or(&[]);
             for (i, &v) in rows.iter().enumerate() {
                 hold &= v == if j == self.source + i { 1.0 } else { 0.0 };

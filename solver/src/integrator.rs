@@ -698,7 +698,8 @@ fn gather_others<const NX: usize>(dst: &mut [f64; NX], col: &[f64; NX], c: f64, 
 /// its g row plus h times row source + i (the identity's row for the inverse). False when S is
 /// singular, and so is I - h A_c (det(I - h A_c) = det S); `m` and `rhs` are then untouched.
 /// None, with both untouched, when the rate rows do not hold in m (tested here, in the vector
-/// width of the variant: compiled for the baseline, the test took a tenth of the step).
+/// width of the variant and in the pass that packs the columns: compiled for the baseline before
+/// it, the test took a tenth of the step; as a pass of its own, 0-7 % in alternated runs).
 #[inline(always)]
 fn rate_rows_body<const NX: usize, const NU: usize, const FMA: bool>(
     m: &mut [[f64; NX]; NX],
@@ -707,9 +708,6 @@ fn rate_rows_body<const NX: usize, const NU: usize, const FMA: bool>(
     h: f64,
     rates: RateRows,
 ) -> Option<bool> {
-    if !rates.hold_in(m) {
-        return None;
-    }
     let RateRows {
         first,
         count,
@@ -719,13 +717,22 @@ fn rate_rows_body<const NX: usize, const NU: usize, const FMA: bool>(
     let packed = |state: usize| if state < first { state } else { state - count };
     let mut s = [[0.0f64; NX]; NX];
     let mut r = [[0.0f64; NX]; NU];
+    // The rate rows are tested in the same pass over A_c's columns (in column j, row first + i
+    // must be 1 where j is source + i, else 0; the rate rows' own columns hold no source).
+    let mut hold = true;
     for (l, col) in s[..n].iter_mut().enumerate() {
         let j = if l < first { l } else { l + count };
+        for (i, v) in m[j][first..end].iter().enumerate() {
+            hold &= *v == if j == source + i { 1.0 } else { 0.0 };
+        }
         gather_others(col, &m[j], -h, rates);
         col[l] += 1.0;
     }
     let (sys, minus_c) = s.split_at_mut(n);
     for (i, c) in minus_c.iter_mut().enumerate() {
+        for v in &m[first + i][first..end] {
+            hold &= *v == 0.0;
+        }
         gather_others(c, &m[first + i], h, rates);
         let col = &mut sys[packed(source + i)];
         for k in 0..n {
@@ -740,8 +747,12 @@ fn rate_rows_body<const NX: usize, const NU: usize, const FMA: bool>(
             }
         }
     }
+    if !hold {
+        return None;
+    }
     // max |S_ij| and |C_ij|, the unused rows' zeros included: a running maximum per row of the
-    // n in use compiled to scalars reassembled into vectors every column, 3 times slower.
+    // n in use compiled to scalars reassembled into vectors every column, 3 times slower; in
+    // chunks of eight rows of the n, the step took 3.09-3.16 against 2.62-2.71 us.
     let largest = largest_abs::<32>(s.as_flattened());
     let lead = lead.min(first) + lead.saturating_sub(end);
     if !gauss_jordan_body::<NX, NU, FMA>(&mut s, &mut r, lead, n, largest) {
@@ -1866,16 +1877,19 @@ mod tests {
     #[test]
     fn a_declared_rate_row_that_does_not_hold_takes_the_full_elimination() {
         let h = 4e-3;
-        let mut a_c = rated_a_c();
-        a_c[(4, 3)] = 0.25;
-        let (mut a, mut b) = (a_c, mechanical_system().1);
-        assert!(shifted_inverse::<Rated16<true>, 16, 4, 4>(
-            &mut a, &mut b, 8, h
-        ));
-        let (mut a_full, mut b_full) = (a_c, mechanical_system().1);
-        assert!(gauss_jordan(&mut a_full, &mut b_full, 8, Some(h)));
-        assert_eq!(bits(&a.data.0), bits(&a_full.data.0));
-        assert_eq!(bits(&b.data.0), bits(&b_full.data.0));
+        // In a rate row's column, in another state's and in the unit entry's.
+        for (i, j, v) in [(4, 3, 0.25), (4, 0, 1e-300), (4, 12, 0.5)] {
+            let mut a_c = rated_a_c();
+            a_c[(i, j)] = v;
+            let (mut a, mut b) = (a_c, mechanical_system().1);
+            assert!(shifted_inverse::<Rated16<true>, 16, 4, 4>(
+                &mut a, &mut b, 8, h
+            ));
+            let (mut a_full, mut b_full) = (a_c, mechanical_system().1);
+            assert!(gauss_jordan(&mut a_full, &mut b_full, 8, Some(h)));
+            assert_eq!(bits(&a.data.0), bits(&a_full.data.0), "({i}, {j})");
+            assert_eq!(bits(&b.data.0), bits(&b_full.data.0), "({i}, {j})");
+        }
     }
 
     #[test]
