@@ -714,6 +714,7 @@ impl<'a> Builder<'a> {
         })
     }
 }
+
 /// The longest run of A_c's rows that are constant unit rows e_(source + i)' with consecutive
 /// sources outside the run (first, count, source), as the solver's `ContinuousModel::RATE_ROWS`
 /// declares them: read off the traced graph, whose outputs are constants exactly where the

@@ -78,9 +78,10 @@ pub trait ContinuousModel<const NX: usize, const NU: usize>: Sync {
     /// then leaves out of the system it solves; [`RateRows::NONE`], the default, declares none.
     /// A declaration must fit the states (else the elimination's instance fails to compile) and
     /// is tested on every A_c the elimination sees: where a declared row is not its unit row, the
-    /// full elimination runs, so a wrong declaration costs time, not accuracy. An associated constant rather than a
-    /// method so that the reduced elimination's loops have trip counts known at compile time; that
-    /// makes the trait not `dyn`-compatible (the solver only uses it generically).
+    /// full elimination runs, so a wrong declaration costs time, not accuracy. An associated
+    /// constant rather than a method so that the reduced elimination's loops have trip counts
+    /// known at compile time; that makes the trait not `dyn`-compatible (the solver only uses it
+    /// generically).
     const RATE_ROWS: RateRows = RateRows::NONE;
 
     /// f, A_c and B_c at several states, input i's into `xdot[i]`, `a_c[i]`, `b_c[i]` (the five
