@@ -174,7 +174,8 @@ fn implicit_euler<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
 }
 
 /// [`implicit_euler`] from `f` = f(x, u) and A_c, B_c at (x, u) in `a`, `b`: what it does after
-/// its f_jac, the retry's f_jac included (the failed elimination has overwritten A_c).
+/// its f_jac, the retry's f_jac included (a failed full elimination has overwritten A_c, and B_c
+/// has been scaled by h either way).
 fn implicit_euler_from<M: ContinuousModel<NX, NU>, const NX: usize, const NU: usize>(
     m: &M,
     x: &SVector<f64, NX>,
