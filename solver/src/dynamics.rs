@@ -39,12 +39,17 @@ impl RateRows {
 
     /// Whether A_c's declared rows are exactly their unit rows.
     pub fn hold<const NX: usize>(&self, a_c: &SMatrix<f64, NX, NX>) -> bool {
-        let mut hold = self.fits(NX);
-        for (j, col) in a_c.data.0.iter().enumerate() {
-            let rows = col.get(self.first..self.first + self.count).unwrap_or(&[]);
-            for (i, &v) in rows.iter().enumerate() {
-                hold &= v == if j == self.source + i { 1.0 } else { 0.0 };
-            }
+        let cols = a_c.data.0.iter().enumerate();
+        self.fits(NX) && cols.fold(true, |hold, (j, col)| hold & self.hold_in_column(j, col))
+    }
+
+    /// Whether column j of A_c is that of the unit rows in the declared rows (1 where j is
+    /// source + i, else 0); the declaration must fit.
+    #[inline(always)]
+    pub(crate) fn hold_in_column<const NX: usize>(&self, j: usize, col: &[f64; NX]) -> bool {
+        let mut hold = true;
+        for (i, v) in col[self.first..self.first + self.count].iter().enumerate() {
+            hold &= *v == if j == self.source + i { 1.0 } else { 0.0 };
         }
         hold
     }

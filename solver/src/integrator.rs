@@ -718,22 +718,17 @@ fn rate_rows_body<const NX: usize, const NU: usize, const FMA: bool>(
     let packed = |state: usize| if state < first { state } else { state - count };
     let mut s = [[0.0f64; NX]; NX];
     let mut r = [[0.0f64; NX]; NU];
-    // The rate rows are tested in the same pass over A_c's columns (in column j, row first + i
-    // must be 1 where j is source + i, else 0; the rate rows' own columns hold no source).
+    // The rate rows are tested in the same pass over A_c's columns.
     let mut hold = true;
     for (l, col) in s[..n].iter_mut().enumerate() {
         let j = if l < first { l } else { l + count };
-        for (i, v) in m[j][first..end].iter().enumerate() {
-            hold &= *v == if j == source + i { 1.0 } else { 0.0 };
-        }
+        hold &= rates.hold_in_column(j, &m[j]);
         gather_others(col, &m[j], -h, rates);
         col[l] += 1.0;
     }
     let (sys, minus_c) = s.split_at_mut(n);
     for (i, c) in minus_c.iter_mut().enumerate() {
-        for v in &m[first + i][first..end] {
-            hold &= *v == 0.0;
-        }
+        hold &= rates.hold_in_column(first + i, &m[first + i]);
         gather_others(c, &m[first + i], h, rates);
         let col = &mut sys[packed(source + i)];
         for k in 0..n {
