@@ -73,7 +73,9 @@ pub enum MeritWeight {
     /// the multipliers of the linearised dynamics in the LQ solution (the gradient of the value function
     /// along the new trajectory). The L1 merit is an exact penalty once mu exceeds the dual (infinity) norm
     /// of the multipliers; the factor 2 is the safety margin, and never decreasing mu keeps the merit
-    /// comparable between iterations.
+    /// comparable between iterations. Only the line search reads the merit: with
+    /// [`LineSearch::FullStep`] the multipliers are not evaluated and mu stays 0 (the records' merit is
+    /// then the cost).
     Auto,
     /// A fixed mu >= 0.
     Fixed(f64),
@@ -232,7 +234,9 @@ pub struct IterationRecord {
     pub cost: f64,
     /// sum_n |d_n|_1.
     pub defect_sum: f64,
+    /// cost + merit_weight * defect_sum, the line search's merit.
     pub merit: f64,
+    /// The defects' weight mu in the merit (see [`MeritWeight`]; 0 with `Auto` and full steps).
     pub merit_weight: f64,
     /// |U^{k} - U^{k-1}|_2 over all stages: the control update actually applied.
     pub du_norm: f64,
@@ -2196,10 +2200,14 @@ where
     let mut alpha = 1.0;
     let mut accepted = None;
     let mut trials = 0;
-    let (mut mu, mut merit0, mut slope) = (0.0, 0.0, 0.0);
+    let (mut mu, mut merit0, mut slope) = (st.merit_weight, 0.0, 0.0);
     for trial in 0..max_trials {
         trials += 1;
         let first = trial == 0;
+        // The merit's weight and slope serve only the Armijo test: with full steps nothing reads
+        // them, and lambda_n = s_n + S_n dx_n cost a 36 x 36 product (and S_n's 10 kB read) per
+        // stage at HyQ's size.
+        let merit_terms = first && armijo.is_some();
         let t = Instant::now();
         let closed_loop = settings.variant.closed_loop;
         let out = trial_step(
@@ -2210,13 +2218,13 @@ where
             ws,
             alpha,
             fused && first,
-            first,
+            merit_terms,
             auto_merit,
             fused.then_some(k),
             first || !problem.dynamics.yielded_sensitivities_cost_more(),
         );
         times.rollout_ms += ms(t);
-        if first {
+        if merit_terms {
             if auto_merit {
                 st.merit_weight = st.merit_weight.max(2.0 * out.lambda_max);
             }
@@ -3775,6 +3783,40 @@ mod tests {
                 run(2, false),
                 "N = {stages}, 2 threads in phases"
             );
+        }
+    }
+
+    #[test]
+    fn only_the_line_search_evaluates_the_merit_weight() {
+        let run = |line_search, merit_weight, threads| {
+            let (p, guess) = swing_up(16, vec![], vec![]);
+            let settings = Settings {
+                line_search,
+                merit_weight,
+                ..settings(threads, true)
+            };
+            let mut s = Solver::new(p, settings).unwrap();
+            s.initialize(&guess).unwrap();
+            let IterationOutcome::Continue(r) = s.iterate().unwrap() else {
+                panic!("the swing-up should not converge in one iteration");
+            };
+            (r, s.x().to_vec(), s.u().to_vec())
+        };
+        for threads in [1, 2] {
+            let (r, _, _) = run(LineSearch::default(), MeritWeight::Auto, threads);
+            assert!(r.merit_weight > 0.0, "{r:?}");
+            assert_eq!(r.merit, r.cost + r.merit_weight * r.defect_sum);
+            // Full steps: no multipliers, mu stays 0 (or the fixed weight), the iterate is the same.
+            let (auto, x, u) = run(LineSearch::FullStep, MeritWeight::Auto, threads);
+            assert_eq!(
+                (auto.merit_weight, auto.merit),
+                (0.0, auto.cost),
+                "{auto:?}"
+            );
+            let (fixed, x_fixed, u_fixed) =
+                run(LineSearch::FullStep, MeritWeight::Fixed(7.0), threads);
+            assert_eq!(fixed.merit_weight, 7.0);
+            assert_eq!((x, u, auto.cost), (x_fixed, u_fixed, fixed.cost));
         }
     }
 
