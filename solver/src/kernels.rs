@@ -864,26 +864,35 @@ fn cholesky_lower<const N: usize, const FMA: bool>(
 /// Zn = -Y L^{-T} for the lower Cholesky factor L, on the columns of Y (R x N, column-major):
 /// column i of Zn is -(Y_i + sum_{k<i} L(i,k) Zn_k) / L(i,i), each step an axpy of whole R-long
 /// columns, so the substitution vectorises over R. With Y = G^T, Zn = -(L^{-1} G)^T: the factor
-/// whose outer product Zn Zn^T = G^T H^{-1} G is the Riccati update of S.
+/// whose outer product Zn Zn^T = G^T H^{-1} G is the Riccati update of S. A second system Y2
+/// (R2 x N) is solved in the same loop, each of its entries with the same operations as on its
+/// own: the stage's h rides along with G^T, so that its chain of scalar steps overlaps the
+/// vector chains instead of following them.
 #[inline(always)]
-fn neg_forward_right<const R: usize, const N: usize, const FMA: bool>(
+fn neg_forward_right<const R: usize, const R2: usize, const N: usize, const FMA: bool>(
     l: &[[f64; N]; N],
     inv_diag: &[f64; N],
-    y: &[[f64; R]; N],
-    zn: &mut [[f64; R]; N],
+    (y, y2): (&[[f64; R]; N], &[[f64; R2]; N]),
+    (zn, zn2): (&mut [[f64; R]; N], &mut [[f64; R2]; N]),
 ) {
     // Each column is summed in a local array: a column of `zn` written while other columns of
     // `zn` are read would make LLVM assume aliasing and keep the axpys scalar.
     for i in 0..N {
-        let mut acc = y[i];
-        for (k, zk) in zn.iter().enumerate().take(i) {
+        let (mut acc, mut acc2) = (y[i], y2[i]);
+        for k in 0..i {
             let f = l[k][i];
             for r in 0..R {
-                acc[r] = madd::<FMA>(zk[r], f, acc[r]);
+                acc[r] = madd::<FMA>(zn[k][r], f, acc[r]);
+            }
+            for r in 0..R2 {
+                acc2[r] = madd::<FMA>(zn2[k][r], f, acc2[r]);
             }
         }
         let s = -inv_diag[i];
         for (v, a) in zn[i].iter_mut().zip(&acc) {
+            *v = a * s;
+        }
+        for (v, a) in zn2[i].iter_mut().zip(&acc2) {
             *v = a * s;
         }
     }
@@ -891,23 +900,30 @@ fn neg_forward_right<const R: usize, const N: usize, const FMA: bool>(
 
 /// X = Zn L^{-1} (X L = Zn) for the lower Cholesky factor L: column i of X is
 /// (Zn_i - sum_{k>i} L(k,i) X_k) / L(i,i). After [`neg_forward_right`] this is X = -Y H^{-1}.
+/// A second system rides along as in [`neg_forward_right`].
 #[inline(always)]
-fn backward_right<const R: usize, const N: usize, const FMA: bool>(
+fn backward_right<const R: usize, const R2: usize, const N: usize, const FMA: bool>(
     l: &[[f64; N]; N],
     inv_diag: &[f64; N],
-    zn: &[[f64; R]; N],
-    x: &mut [[f64; R]; N],
+    (zn, zn2): (&[[f64; R]; N], &[[f64; R2]; N]),
+    (x, x2): (&mut [[f64; R]; N], &mut [[f64; R2]; N]),
 ) {
     for i in (0..N).rev() {
-        let mut acc = zn[i];
-        for (k, xk) in x.iter().enumerate().skip(i + 1) {
+        let (mut acc, mut acc2) = (zn[i], zn2[i]);
+        for k in i + 1..N {
             let f = -l[i][k];
             for r in 0..R {
-                acc[r] = madd::<FMA>(xk[r], f, acc[r]);
+                acc[r] = madd::<FMA>(x[k][r], f, acc[r]);
+            }
+            for r in 0..R2 {
+                acc2[r] = madd::<FMA>(x2[k][r], f, acc2[r]);
             }
         }
         let s = inv_diag[i];
         for (v, a) in x[i].iter_mut().zip(&acc) {
+            *v = a * s;
+        }
+        for (v, a) in x2[i].iter_mut().zip(&acc2) {
             *v = a * s;
         }
     }
@@ -924,8 +940,10 @@ fn neg_solve_right<const R: usize, const N: usize, const FMA: bool>(
     x: &mut [[f64; R]; N],
 ) {
     let mut zn = [[0.0; R]; N];
-    neg_forward_right::<R, N, FMA>(l, inv_diag, y, &mut zn);
-    backward_right::<R, N, FMA>(l, inv_diag, &zn, x);
+    // No second system.
+    let (mut z0, mut x0) = ([[0.0; 0]; N], [[0.0; 0]; N]);
+    neg_forward_right::<R, 0, N, FMA>(l, inv_diag, (y, &[[0.0; 0]; N]), (&mut zn, &mut z0));
+    backward_right::<R, 0, N, FMA>(l, inv_diag, (&zn, &z0), (x, &mut x0));
 }
 
 /// Factor of H, or of H + tau I with the shift sequence of [`crate::lq::factor_regularised`] (same
@@ -1032,7 +1050,10 @@ pub struct NonFiniteH;
 /// A Q flagged exactly symmetric (`hess_xx_symmetric`: HyQ's shared tracking Hessian) is only
 /// mirrored, its completion to sym(Q) skipped: 5.96-6.20 against 6.31-6.34 us per stage (16-stage
 /// sweeps of the B = A G form in one process, min of 3000 per round, six alternated rounds,
-/// 2026-12-14).
+/// 2026-12-14). The feedforward's solve H l = -h rides along with the gain's two substitutions
+/// (its scalar chain overlapping their vector chains instead of following them): 5.75-5.80 against
+/// 5.97-6.24 us per stage (16-stage sweeps of the B = A G form, min of 1.5 s, four alternated
+/// rounds of two builds, 2026-12-15).
 #[inline(always)]
 fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>(
     work: &mut StageWork<NX, NU>,
@@ -1116,11 +1137,10 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     // the same two substitutions for l.
     let mut inv_diag = [0.0; NU];
     let tau = factor_regularised::<NU, FMA>(&hm.0, &mut chol.0, &mut inv_diag).ok_or(NonFiniteH)?;
-    neg_forward_right::<NX, NU, FMA>(&chol.0, &inv_diag, &gt.0, &mut zn.0);
-    backward_right::<NX, NU, FMA>(&chol.0, &inv_diag, &zn.0, &mut lt.0);
-    let mut l = [[0.0; 1]; NU];
     let ht: [[f64; 1]; NU] = core::array::from_fn(|i| [h.0[i]]);
-    neg_solve_right::<1, NU, FMA>(&chol.0, &inv_diag, &ht, &mut l);
+    let (mut zl, mut l) = ([[0.0; 1]; NU], [[0.0; 1]; NU]);
+    neg_forward_right::<NX, 1, NU, FMA>(&chol.0, &inv_diag, (&gt.0, &ht), (&mut zn.0, &mut zl));
+    backward_right::<NX, 1, NU, FMA>(&chol.0, &inv_diag, (&zn.0, &zl), (&mut lt.0, &mut l));
     let l: [f64; NU] = core::array::from_fn(|i| l[i][0]);
 
     // S = Q + A'PA - Zn Zn' (- tau L'L) on the upper triangle in one pass over S (Q's block is
