@@ -326,7 +326,7 @@ fn stage(c: &mut Criterion) {
         });
     });
     // As `backward_sweep` decides it, once per sweep.
-    let hess_xx_symmetric = p.hessian.xx_symmetric();
+    let (hess_xx_symmetric, hess_ux_zero) = (p.hessian.xx_symmetric(), p.hessian.ux_zero());
     for (name, isa) in variants() {
         g.bench_function(BenchmarkId::new("kernels", name), |bn| {
             let mut sol = LqSolution::<NX, NU>::zeros(STAGES);
@@ -346,6 +346,7 @@ fn stage(c: &mut Criterion) {
                             cost: &p.stage[n],
                             hess: p.hessian.at(n),
                             hess_xx_symmetric,
+                            hess_ux_zero,
                             s_next: &hess_tail[0],
                             sv_next: &grad_tail[0],
                         };

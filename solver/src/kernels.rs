@@ -1000,6 +1000,10 @@ pub struct StageInput<'a, const NX: usize, const NU: usize> {
     /// completing it (a caller that knows it checks once per sweep, e.g. for a shared Hessian);
     /// with `false` the stage symmetrises Q itself, which is right for any Q.
     pub hess_xx_symmetric: bool,
+    /// Whether `hess.hess_ux` is exactly zero (a cost without cross terms, such as a tracking
+    /// cost; a caller that knows it checks once per sweep), so that the stage skips transposing
+    /// and adding it; with `false` it is read, which is right for any P.
+    pub hess_ux_zero: bool,
     /// S_{n+1}; must be symmetric (every S_n the sweep produces is; S_N is the terminal Hessian).
     pub s_next: &'a SMatrix<f64, NX, NX>,
     /// s_{n+1}.
@@ -1052,8 +1056,9 @@ pub struct NonFiniteH;
 /// sweeps of the B = A G form in one process, min of 3000 per round, six alternated rounds,
 /// 2026-12-14). The feedforward's solve H l = -h rides along with the gain's two substitutions
 /// (its scalar chain overlapping their vector chains instead of following them): 5.75-5.80 against
-/// 5.97-6.24 us per stage (16-stage sweeps of the B = A G form, min of 1.5 s, four alternated
-/// rounds of two builds, 2026-12-15).
+/// 5.97-6.24 us per stage. A P flagged zero (`hess_ux_zero`, HyQ's tracking cost) is neither
+/// transposed nor added: 5.47-5.72 against 5.74-5.78 us (16-stage sweeps of the B = A G form,
+/// min of 1.5 s, four alternated rounds of two builds, 2026-12-15).
 #[inline(always)]
 fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>(
     work: &mut StageWork<NX, NU>,
@@ -1087,7 +1092,11 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     // brought A into L1 (transposed first, the cache misses on A were exposed in the strided copy
     // instead of overlapping with the FMAs).
     transpose_rows_into::<W, NX, NX>(a, &mut at.0, 0);
-    transpose_rows_into::<W, NU, NX>(&ch.hess_ux.data.0, &mut gt.0, 0);
+    // P' (zero for a cost without cross terms, e.g. a tracking cost: then G' is A'PB alone).
+    let ux_zero = inp.hess_ux_zero;
+    if !ux_zero {
+        transpose_rows_into::<W, NU, NX>(&ch.hess_ux.data.0, &mut gt.0, 0);
+    }
     hb.0 = ch.hess_uu.data.0;
     let mut h = Line(c.q_u.data.0[0]);
     // A' sv, when B = A G already needed for h.
@@ -1108,9 +1117,11 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
         let yg = One::<NX, NX, _, false>(s, &Plain(b), zero);
         product_t::<NX, NU, W, FMA>(&yg, &mut pb.0, Accum::Set, false);
         transpose_rows_into::<W, NX, NU>(b, &mut bt.0, zero);
-        for (gj, pj) in gt.0.iter_mut().zip(&pb.0) {
-            for (g, p) in gj.iter_mut().zip(pj) {
-                *g += p;
+        if !ux_zero {
+            for (gj, pj) in gt.0.iter_mut().zip(&pb.0) {
+                for (g, p) in gj.iter_mut().zip(pj) {
+                    *g += p;
+                }
             }
         }
         gemv::<NX, NX, FMA>(&at.0, &sv.0, &mut atsv.0, Accum::Set);
@@ -1119,9 +1130,16 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
         // PB = S'B, G' = P' + A'PB, H = sym(R + B'PB), h = q_u + B' sv.
         product::<NX, NX, NU, W, FMA>(s_next, &Plain(b), &mut pb.0, Accum::Set, false);
         transpose_rows_into::<W, NX, NU>(b, &mut bt.0, 0);
-        product::<NX, NX, NU, W, FMA>(&at.0, &Plain(&pb.0), &mut gt.0, Accum::Add, false);
+        let accum = if ux_zero { Accum::Set } else { Accum::Add };
+        product::<NX, NX, NU, W, FMA>(&at.0, &Plain(&pb.0), &mut gt.0, accum, false);
         gemv::<NU, NX, FMA>(&bt.0, &sv.0, &mut h.0, Accum::Add);
     }
+    // G' (with B = A G and no P', A'PB itself).
+    let gt = if inp.b_through_a && ux_zero {
+        &pb.0
+    } else {
+        &gt.0
+    };
     let gyg = One::<NU, NX, _, false>(&bt.0, &Plain(&pb.0), zero);
     product_t::<NU, NU, W, FMA>(&gyg, &mut hb.0, Accum::Add, false);
     // H = (Hb + Hb') / 2 with Hb' transposed into H's storage first (the strided reads in place
@@ -1139,7 +1157,7 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     let tau = factor_regularised::<NU, FMA>(&hm.0, &mut chol.0, &mut inv_diag).ok_or(NonFiniteH)?;
     let ht: [[f64; 1]; NU] = core::array::from_fn(|i| [h.0[i]]);
     let (mut zl, mut l) = ([[0.0; 1]; NU], [[0.0; 1]; NU]);
-    neg_forward_right::<NX, 1, NU, FMA>(&chol.0, &inv_diag, (&gt.0, &ht), (&mut zn.0, &mut zl));
+    neg_forward_right::<NX, 1, NU, FMA>(&chol.0, &inv_diag, (gt, &ht), (&mut zn.0, &mut zl));
     backward_right::<NX, 1, NU, FMA>(&chol.0, &inv_diag, (&zn.0, &zl), (&mut lt.0, &mut l));
     let l: [f64; NU] = core::array::from_fn(|i| l[i][0]);
 
@@ -1165,7 +1183,7 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
         gemv::<NX, NX, FMA>(&at.0, &sv.0, svo, Accum::Add);
     }
     // s = q_x + A' sv + G' l (- tau L' l).
-    gemv::<NX, NU, FMA>(&gt.0, &l, svo, Accum::Add);
+    gemv::<NX, NU, FMA>(gt, &l, svo, Accum::Add);
     if tau > 0.0 {
         let mut lt_tau = Line(lt.0);
         for v in lt_tau.0.iter_mut().flatten() {

@@ -53,6 +53,16 @@ impl<const NX: usize, const NU: usize> StageHessians<NX, NU> {
         }
     }
 
+    /// Whether every stage's cross term P (`hess_ux`) is exactly zero, as far as one check can
+    /// tell: a shared Hessian's is looked at once per sweep (a tracking cost has none); per-stage
+    /// Hessians answer `false`, and each stage then reads its own.
+    pub fn ux_zero(&self) -> bool {
+        match self {
+            StageHessians::Shared(h) => h.hess_ux.iter().all(|v| *v == 0.0),
+            StageHessians::PerStage(_) => false,
+        }
+    }
+
     /// The Hessian of stage `n`, to write (shared: that of every stage).
     pub fn at_mut(&mut self, n: usize) -> &mut StageHessian<NX, NU> {
         match self {
@@ -196,7 +206,7 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
     backward_terminal(p, sol);
     // One set of stage temporaries for the whole sweep (zeroed once, not per stage).
     let mut work = StageWork::<NX, NU>::default();
-    let hess_xx_symmetric = p.hessian.xx_symmetric();
+    let (hess_xx_symmetric, hess_ux_zero) = (p.hessian.xx_symmetric(), p.hessian.ux_zero());
     for n in (0..p.stages()).rev() {
         let models = StageModels {
             a: &p.a[n],
@@ -206,6 +216,7 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
             cost: &p.stage[n],
             hess: p.hessian.at(n),
             hess_xx_symmetric,
+            hess_ux_zero,
         };
         sweep_stage(&mut work, models, sol, n)?;
     }
@@ -243,6 +254,8 @@ pub struct StageModels<'a, const NX: usize, const NU: usize> {
     pub hess: &'a StageHessian<NX, NU>,
     /// `hess.hess_xx` is exactly symmetric (see [`StageInput::hess_xx_symmetric`]).
     pub hess_xx_symmetric: bool,
+    /// `hess.hess_ux` is exactly zero (see [`StageInput::hess_ux_zero`]).
+    pub hess_ux_zero: bool,
 }
 
 /// One step of the backward sweep: S_n, s_n, the gain and feedforward of stage `n` from its models
@@ -263,6 +276,7 @@ pub fn sweep_stage<const NX: usize, const NU: usize>(
         cost: models.cost,
         hess: models.hess,
         hess_xx_symmetric: models.hess_xx_symmetric,
+        hess_ux_zero: models.hess_ux_zero,
         s_next: &hess_next[0],
         sv_next: &grad_next[0],
     };

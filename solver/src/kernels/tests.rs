@@ -301,6 +301,7 @@ fn stage_input<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>) -> Stage
         cost: &p.stage[0],
         hess: p.hessian.at(0),
         hess_xx_symmetric: false,
+        hess_ux_zero: false,
         s_next: &p.terminal.hess_xx,
         sv_next: &p.terminal.q_x,
     }
@@ -521,6 +522,36 @@ fn a_q_flagged_symmetric_gives_the_unflagged_stage_bit_for_bit() {
             }
         }
     }
+}
+
+#[test]
+fn a_p_flagged_zero_gives_the_unflagged_stage_and_only_a_zero_shared_p_is() {
+    // With P = 0, G' is A'S'B alone: skipping P's transpose and sum changes no value.
+    let mut rng = Rng(41);
+    for zero in [0, 18] {
+        let mut p = with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), zero);
+        p.hessian.at_mut(0).hess_ux.fill(0.0);
+        for through in [false, true] {
+            p.b_through_a[0] = through;
+            let plain = stage_input(&p);
+            let flagged = StageInput {
+                hess_ux_zero: true,
+                ..plain
+            };
+            for isa in VARIANTS {
+                let (want, got) = (run_stage(isa, &plain, None), run_stage(isa, &flagged, None));
+                assert_eq!(got, want, "{isa:?}, B = A G {through}, {zero} zero rows");
+            }
+        }
+    }
+    let mut shared = LqProblem::<7, 3>::zeros_with(5, true);
+    assert!(shared.hessian.ux_zero());
+    assert!(
+        !LqProblem::<7, 3>::zeros(5).hessian.ux_zero(),
+        "per stage: never"
+    );
+    shared.hessian.at_mut(0).hess_ux[(2, 6)] = 1e-300;
+    assert!(!shared.hessian.ux_zero(), "one entry off zero");
 }
 
 #[test]
