@@ -501,6 +501,25 @@ fn the_forward_step_is_its_three_products_bit_for_bit_in_both_forms() {
     }
 }
 
+/// Every variant's stage on `p` (B and B = A G, G's leading zero rows as `p` has them) with the
+/// flags `(hess_xx_symmetric, hess_ux_zero)` set as given, against the stage without them: the same
+/// results.
+fn assert_flags_change_nothing(p: &mut LqProblem<36, 12>, (sym, ux): (bool, bool), zero: usize) {
+    for through in [false, true] {
+        p.b_through_a[0] = through;
+        let plain = stage_input(p);
+        let flagged = StageInput {
+            hess_xx_symmetric: sym,
+            hess_ux_zero: ux,
+            ..plain
+        };
+        for isa in VARIANTS {
+            let (want, got) = (run_stage(isa, &plain, None), run_stage(isa, &flagged, None));
+            assert_eq!(got, want, "{isa:?}, B = A G {through}, {zero} zero rows");
+        }
+    }
+}
+
 #[test]
 fn a_q_flagged_symmetric_gives_the_unflagged_stage_bit_for_bit() {
     // With Q exactly symmetric, sym(Q) is Q: skipping its completion changes no bit.
@@ -509,18 +528,7 @@ fn a_q_flagged_symmetric_gives_the_unflagged_stage_bit_for_bit() {
         let mut p = with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), zero);
         let q = p.hessian.at(0).hess_xx;
         assert_eq!(q, q.transpose(), "the test needs a symmetric Q");
-        for through in [false, true] {
-            p.b_through_a[0] = through;
-            let plain = stage_input(&p);
-            let flagged = StageInput {
-                hess_xx_symmetric: true,
-                ..plain
-            };
-            for isa in VARIANTS {
-                let (want, got) = (run_stage(isa, &plain, None), run_stage(isa, &flagged, None));
-                assert_eq!(got, want, "{isa:?}, B = A G {through}, {zero} zero rows");
-            }
-        }
+        assert_flags_change_nothing(&mut p, (true, false), zero);
     }
 }
 
@@ -531,18 +539,7 @@ fn a_p_flagged_zero_gives_the_unflagged_stage_and_only_a_zero_shared_p_is() {
     for zero in [0, 18] {
         let mut p = with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), zero);
         p.hessian.at_mut(0).hess_ux.fill(0.0);
-        for through in [false, true] {
-            p.b_through_a[0] = through;
-            let plain = stage_input(&p);
-            let flagged = StageInput {
-                hess_ux_zero: true,
-                ..plain
-            };
-            for isa in VARIANTS {
-                let (want, got) = (run_stage(isa, &plain, None), run_stage(isa, &flagged, None));
-                assert_eq!(got, want, "{isa:?}, B = A G {through}, {zero} zero rows");
-            }
-        }
+        assert_flags_change_nothing(&mut p, (false, true), zero);
     }
     let mut shared = LqProblem::<7, 3>::zeros_with(5, true);
     assert!(shared.hessian.ux_zero());
