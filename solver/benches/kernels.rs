@@ -326,7 +326,7 @@ fn stage(c: &mut Criterion) {
         });
     });
     // As `backward_sweep` decides it, once per sweep.
-    let (hess_xx_symmetric, hess_ux_zero) = (p.hessian.xx_symmetric(), p.hessian.ux_zero());
+    let hess_shape = p.hessian.shape();
     for (name, isa) in variants() {
         g.bench_function(BenchmarkId::new("kernels", name), |bn| {
             let mut sol = LqSolution::<NX, NU>::zeros(STAGES);
@@ -345,8 +345,7 @@ fn stage(c: &mut Criterion) {
                             d: &p.d[n],
                             cost: &p.stage[n],
                             hess: p.hessian.at(n),
-                            hess_xx_symmetric,
-                            hess_ux_zero,
+                            hess_shape,
                             s_next: &hess_tail[0],
                             sv_next: &grad_tail[0],
                         };

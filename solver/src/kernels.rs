@@ -996,18 +996,24 @@ pub struct StageInput<'a, const NX: usize, const NU: usize> {
     pub d: &'a SVector<f64, NX>,
     pub cost: &'a StageQuadratic<NX, NU>,
     pub hess: &'a StageHessian<NX, NU>,
-    /// Whether `hess.hess_xx` is exactly symmetric, so that sym(Q) is Q and the stage skips
-    /// completing it (a caller that knows it checks once per sweep, e.g. for a shared Hessian);
-    /// with `false` the stage symmetrises Q itself, which is right for any Q.
-    pub hess_xx_symmetric: bool,
-    /// Whether `hess.hess_ux` is exactly zero (a cost without cross terms, such as a tracking
-    /// cost; a caller that knows it checks once per sweep), so that the stage skips transposing
-    /// and adding it; with `false` it is read, which is right for any P.
-    pub hess_ux_zero: bool,
+    /// What the caller knows of `hess` (checked once per sweep, e.g. for a shared Hessian); the
+    /// default knows nothing, which is right for any Hessian.
+    pub hess_shape: HessianShape,
     /// S_{n+1}; must be symmetric (every S_n the sweep produces is; S_N is the terminal Hessian).
     pub s_next: &'a SMatrix<f64, NX, NX>,
     /// s_{n+1}.
     pub sv_next: &'a SVector<f64, NX>,
+}
+
+/// Facts about a stage's Hessian that let the stage skip work, each `false` unless known (see
+/// [`crate::lq::StageHessians::shape`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct HessianShape {
+    /// Q (`hess_xx`) is exactly symmetric: sym(Q) is Q, and the stage skips completing it.
+    pub xx_symmetric: bool,
+    /// P (`hess_ux`) is exactly zero (a cost without cross terms, such as a tracking cost): the
+    /// stage neither transposes nor adds it.
+    pub ux_zero: bool,
 }
 
 /// Outputs of one stage, written in place (the caller's horizon storage).
@@ -1051,13 +1057,13 @@ pub struct NonFiniteH;
 /// Y is mirrored only on the trailing block Y G reads, only G's non-zero rows are transposed, and
 /// the AVX-512 variant transposes and mirrors in register tiles (`tiles`), where LLVM's loops were
 /// gathers: 5.61-5.65 against 6.11-6.16 us per stage (same sweep, one binary, alternated).
-/// A Q flagged exactly symmetric (`hess_xx_symmetric`: HyQ's shared tracking Hessian) is only
-/// mirrored, its completion to sym(Q) skipped: 5.96-6.20 against 6.31-6.34 us per stage (16-stage
-/// sweeps of the B = A G form in one process, min of 3000 per round, six alternated rounds,
-/// 2026-12-14). The feedforward's solve H l = -h rides along with the gain's two substitutions
-/// (its scalar chain overlapping their vector chains instead of following them): 5.75-5.80 against
-/// 5.97-6.24 us per stage. A P flagged zero (`hess_ux_zero`, HyQ's tracking cost) is neither
-/// transposed nor added: 5.47-5.72 against 5.74-5.78 us (the B = A G form with 18 zero rows in
+/// A Q flagged exactly symmetric (`HessianShape::xx_symmetric`: HyQ's shared tracking Hessian)
+/// is only mirrored, its completion to sym(Q) skipped: 5.96-6.20 against 6.31-6.34 us per stage
+/// (16-stage sweeps of the B = A G form in one process, min of 3000 per round, six alternated
+/// rounds, 2026-12-14). The feedforward's solve H l = -h rides along with the gain's two
+/// substitutions (its scalar chain overlapping their vector chains instead of following them):
+/// 5.75-5.80 against 5.97-6.24 us per stage. A P flagged zero (`HessianShape::ux_zero`, HyQ's
+/// tracking cost) is neither transposed nor added: 5.47-5.72 against 5.74-5.78 us (the B = A G form with 18 zero rows in
 /// G, one HyQ-sized stage on fixed random inputs, each the minimum over 1.5 s of 16 calls per
 /// sample; four alternated rounds of two builds, 2026-12-15).
 #[inline(always)]
@@ -1094,7 +1100,7 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
     // instead of overlapping with the FMAs).
     transpose_rows_into::<W, NX, NX>(a, &mut at.0, 0);
     // P' (zero for a cost without cross terms, e.g. a tracking cost: then G' is A'PB alone).
-    let ux_zero = inp.hess_ux_zero;
+    let ux_zero = inp.hess_shape.ux_zero;
     if !ux_zero {
         transpose_rows_into::<W, NU, NX>(&ch.hess_ux.data.0, &mut gt.0, 0);
     }
@@ -1193,7 +1199,7 @@ fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>
         product::<NX, NU, NX, W, FMA>(&lt_tau.0, &Transposed(&lt.0), s, Accum::Sub, true);
         gemv::<NX, NU, FMA>(&lt_tau.0, &l, svo, Accum::Sub);
     }
-    if inp.hess_xx_symmetric {
+    if inp.hess_shape.xx_symmetric {
         mirror_upper::<W, NX>(s, 0);
     } else {
         sym_mirror_upper::<W, NX>(s, q);

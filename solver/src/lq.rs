@@ -6,7 +6,7 @@
 
 use crate::cost::{StageHessian, StageQuadratic, TerminalQuadratic};
 use crate::kernels::{
-    forward_step, riccati_stage_in, ForwardModels, StageInput, StageOutput, StageWork,
+    forward_step, riccati_stage_in, ForwardModels, HessianShape, StageInput, StageOutput, StageWork,
 };
 use nalgebra::{Cholesky, SMatrix, SVector};
 
@@ -43,23 +43,17 @@ impl<const NX: usize, const NU: usize> StageHessians<NX, NU> {
         }
     }
 
-    /// Whether every stage's Q (`hess_xx`) is exactly symmetric as far as one check can tell: a
-    /// shared Hessian is compared with its transpose (once per sweep, against a symmetrisation per
-    /// stage); per-stage Hessians answer `false`, and each stage then symmetrises its own.
-    pub fn xx_symmetric(&self) -> bool {
+    /// What one check can tell of every stage's Hessian, once per sweep: a shared one's Q is
+    /// compared with its transpose (against a symmetrisation per stage) and its P with zero (a
+    /// tracking cost has none); per-stage Hessians answer nothing known, and each stage then
+    /// symmetrises and reads its own.
+    pub fn shape(&self) -> HessianShape {
         match self {
-            StageHessians::Shared(h) => h.hess_xx == h.hess_xx.transpose(),
-            StageHessians::PerStage(_) => false,
-        }
-    }
-
-    /// Whether every stage's cross term P (`hess_ux`) is exactly zero, as far as one check can
-    /// tell: a shared Hessian's is looked at once per sweep (a tracking cost has none); per-stage
-    /// Hessians answer `false`, and each stage then reads its own.
-    pub fn ux_zero(&self) -> bool {
-        match self {
-            StageHessians::Shared(h) => h.hess_ux.iter().all(|v| *v == 0.0),
-            StageHessians::PerStage(_) => false,
+            StageHessians::Shared(h) => HessianShape {
+                xx_symmetric: h.hess_xx == h.hess_xx.transpose(),
+                ux_zero: h.hess_ux.iter().all(|v| *v == 0.0),
+            },
+            StageHessians::PerStage(_) => HessianShape::default(),
         }
     }
 
@@ -206,7 +200,7 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
     backward_terminal(p, sol);
     // One set of stage temporaries for the whole sweep (zeroed once, not per stage).
     let mut work = StageWork::<NX, NU>::default();
-    let (hess_xx_symmetric, hess_ux_zero) = (p.hessian.xx_symmetric(), p.hessian.ux_zero());
+    let hess_shape = p.hessian.shape();
     for n in (0..p.stages()).rev() {
         let models = StageModels {
             a: &p.a[n],
@@ -215,8 +209,7 @@ pub fn backward_sweep<const NX: usize, const NU: usize>(
             d: &p.d[n],
             cost: &p.stage[n],
             hess: p.hessian.at(n),
-            hess_xx_symmetric,
-            hess_ux_zero,
+            hess_shape,
         };
         sweep_stage(&mut work, models, sol, n)?;
     }
@@ -252,10 +245,8 @@ pub struct StageModels<'a, const NX: usize, const NU: usize> {
     pub d: &'a SVector<f64, NX>,
     pub cost: &'a StageQuadratic<NX, NU>,
     pub hess: &'a StageHessian<NX, NU>,
-    /// `hess.hess_xx` is exactly symmetric (see [`StageInput::hess_xx_symmetric`]).
-    pub hess_xx_symmetric: bool,
-    /// `hess.hess_ux` is exactly zero (see [`StageInput::hess_ux_zero`]).
-    pub hess_ux_zero: bool,
+    /// What is known of `hess` (see [`StageInput::hess_shape`]).
+    pub hess_shape: HessianShape,
 }
 
 /// One step of the backward sweep: S_n, s_n, the gain and feedforward of stage `n` from its models
@@ -275,8 +266,7 @@ pub fn sweep_stage<const NX: usize, const NU: usize>(
         d: models.d,
         cost: models.cost,
         hess: models.hess,
-        hess_xx_symmetric: models.hess_xx_symmetric,
-        hess_ux_zero: models.hess_ux_zero,
+        hess_shape: models.hess_shape,
         s_next: &hess_next[0],
         sv_next: &grad_next[0],
     };

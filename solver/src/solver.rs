@@ -1811,8 +1811,7 @@ where
             // thread rolls out intervals from the back whenever the next one to sweep is not
             // ready, the others from the front.
             let mut stage_work = StageWork::<NX, NU>::default();
-            let (hess_xx_symmetric, hess_ux_zero) =
-                (lq.hessian.xx_symmetric(), lq.hessian.ux_zero());
+            let hess_shape = lq.hessian.shape();
             let (mut lin_error, mut sweep_error, mut stop) = (None, None, false);
             let mut i = m;
             // This thread's time per interval rolled out and per interval swept so far (a guess
@@ -1859,8 +1858,7 @@ where
                                 d: &r.d[j],
                                 cost: &r.m[j],
                                 hess: lq.hessian.at(s + j),
-                                hess_xx_symmetric,
-                                hess_ux_zero,
+                                hess_shape,
                             };
                             if let Err(e) = sweep_stage(&mut stage_work, models, sol_next, s + j) {
                                 sweep_error = Some(e.stage);
@@ -2614,7 +2612,7 @@ where
         return terminal_error.map_or(Ok(()), |e| Err(e.into_solver_error(iteration)));
     }
     let first_error = lower(terminal_error, shared_hessian(cost, lq, x, u, s0));
-    let (hess_xx_symmetric, hess_ux_zero) = (lq.hessian.xx_symmetric(), lq.hessian.ux_zero());
+    let hess_shape = lq.hessian.shape();
 
     // Linearises a block (sequentially: blocks are the unit of parallelism); its first error.
     let linearise = |blk: &mut Block<'_, NX, NU>| {
@@ -2658,8 +2656,7 @@ where
                 d: &d[i],
                 cost: &blk.m[j],
                 hess: blk.h.at(j),
-                hess_xx_symmetric,
-                hess_ux_zero,
+                hess_shape,
             };
             sweep_stage(work, models, sol, i).map_err(|e| e.stage)?;
         }

@@ -300,8 +300,7 @@ fn stage_input<const NX: usize, const NU: usize>(p: &LqProblem<NX, NU>) -> Stage
         d: &p.d[0],
         cost: &p.stage[0],
         hess: p.hessian.at(0),
-        hess_xx_symmetric: false,
-        hess_ux_zero: false,
+        hess_shape: HessianShape::default(),
         s_next: &p.terminal.hess_xx,
         sv_next: &p.terminal.q_x,
     }
@@ -501,16 +500,14 @@ fn the_forward_step_is_its_three_products_bit_for_bit_in_both_forms() {
     }
 }
 
-/// Every variant's stage on `p` (B and B = A G, G's leading zero rows as `p` has them) with the
-/// flags `(hess_xx_symmetric, hess_ux_zero)` set as given, against the stage without them: the same
-/// results.
-fn assert_flags_change_nothing(p: &mut LqProblem<36, 12>, (sym, ux): (bool, bool), zero: usize) {
+/// Every variant's stage on `p` (B and B = A G, G's leading zero rows as `p` has them) told
+/// `shape`, against the stage told nothing: the same results.
+fn assert_shape_changes_nothing(p: &mut LqProblem<36, 12>, shape: HessianShape, zero: usize) {
     for through in [false, true] {
         p.b_through_a[0] = through;
         let plain = stage_input(p);
         let flagged = StageInput {
-            hess_xx_symmetric: sym,
-            hess_ux_zero: ux,
+            hess_shape: shape,
             ..plain
         };
         for isa in VARIANTS {
@@ -528,7 +525,11 @@ fn a_q_flagged_symmetric_gives_the_unflagged_stage_bit_for_bit() {
         let mut p = with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), zero);
         let q = p.hessian.at(0).hess_xx;
         assert_eq!(q, q.transpose(), "the test needs a symmetric Q");
-        assert_flags_change_nothing(&mut p, (true, false), zero);
+        let shape = HessianShape {
+            xx_symmetric: true,
+            ux_zero: false,
+        };
+        assert_shape_changes_nothing(&mut p, shape, zero);
     }
 }
 
@@ -539,16 +540,20 @@ fn a_p_flagged_zero_gives_the_unflagged_stage_and_only_a_zero_shared_p_is() {
     for zero in [0, 18] {
         let mut p = with_zero_leading_rows(&one_stage::<36, 12>(&mut rng), zero);
         p.hessian.at_mut(0).hess_ux.fill(0.0);
-        assert_flags_change_nothing(&mut p, (false, true), zero);
+        let shape = HessianShape {
+            xx_symmetric: false,
+            ux_zero: true,
+        };
+        assert_shape_changes_nothing(&mut p, shape, zero);
     }
     let mut shared = LqProblem::<7, 3>::zeros_with(5, true);
-    assert!(shared.hessian.ux_zero());
+    assert!(shared.hessian.shape().ux_zero);
     assert!(
-        !LqProblem::<7, 3>::zeros(5).hessian.ux_zero(),
+        !LqProblem::<7, 3>::zeros(5).hessian.shape().ux_zero,
         "per stage: never"
     );
     shared.hessian.at_mut(0).hess_ux[(2, 6)] = 1e-300;
-    assert!(!shared.hessian.ux_zero(), "one entry off zero");
+    assert!(!shared.hessian.shape().ux_zero, "one entry off zero");
 }
 
 #[test]
@@ -562,15 +567,15 @@ fn only_an_exactly_symmetric_shared_q_skips_the_symmetrisation() {
     let h = p.hessian.at_mut(0);
     (h.hess_xx, h.hess_uu, h.hess_ux) = (rng.spd(), rng.spd(), rng.mat());
     p.terminal.hess_xx = rng.spd();
-    assert!(p.hessian.xx_symmetric());
+    assert!(p.hessian.shape().xx_symmetric);
     assert!(
-        !LqProblem::<7, 3>::zeros(5).hessian.xx_symmetric(),
+        !LqProblem::<7, 3>::zeros(5).hessian.shape().xx_symmetric,
         "per stage: never"
     );
     // One entry off: the sweep must see sym(Q), as with Q's symmetric part written out.
     let mut skew = p.clone();
     skew.hessian.at_mut(0).hess_xx[(1, 4)] += 0.5;
-    assert!(!skew.hessian.xx_symmetric());
+    assert!(!skew.hessian.shape().xx_symmetric);
     let mut halved = skew.clone();
     let q = halved.hessian.at(0).hess_xx;
     halved.hessian.at_mut(0).hess_xx = (q + q.transpose()) * 0.5;
