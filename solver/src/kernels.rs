@@ -1063,9 +1063,9 @@ pub struct NonFiniteH;
 /// rounds, 2026-12-14). The feedforward's solve H l = -h rides along with the gain's two
 /// substitutions (its scalar chain overlapping their vector chains instead of following them):
 /// 5.75-5.80 against 5.97-6.24 us per stage. A P flagged zero (`HessianShape::ux_zero`, HyQ's
-/// tracking cost) is neither transposed nor added: 5.47-5.72 against 5.74-5.78 us (the B = A G form with 18 zero rows in
-/// G, one HyQ-sized stage on fixed random inputs, each the minimum over 1.5 s of 16 calls per
-/// sample; four alternated rounds of two builds, 2026-12-15).
+/// tracking cost) is neither transposed nor added: 5.47-5.72 against 5.74-5.78 us (the B = A G
+/// form with 18 zero rows in G, one HyQ-sized stage on fixed random inputs, each the minimum over
+/// 1.5 s of 16 calls per sample; four alternated rounds of two builds, 2026-12-15).
 #[inline(always)]
 fn stage_body<const NX: usize, const NU: usize, const W: usize, const FMA: bool>(
     work: &mut StageWork<NX, NU>,
