@@ -439,7 +439,8 @@ fn prod_u_into<const NX: usize, const NU: usize>(
     }
 }
 
-/// Gauss-Jordan elimination with partial pivoting: `m` := m^-1 in place and `rhs` := m^-1 rhs, false
+/// Gauss-Jordan elimination with threshold partial pivoting ([`PIVOT_THRESHOLD`]): `m` := m^-1 in
+/// place and `rhs` := m^-1 rhs, false
 /// when m is numerically singular (a pivot not above NX eps max|m_ij|) or not finite; then the
 /// contents are unspecified.
 ///
@@ -540,8 +541,24 @@ fn largest_abs<const L: usize>(v: &[f64]) -> f64 {
 /// iteration (1.96-1.97 against 1.83-1.93 ms).
 const GJ_BLOCK: usize = 3;
 
-/// Pivots k0..k0 + B of Gauss-Jordan elimination, each the largest entry of its column in rows below
-/// it up to `end`. First the panel, columns k0..k0 + B, is eliminated
+/// The elimination keeps the diagonal entry as the pivot unless it is below this fraction of the
+/// largest entry in its column (threshold partial pivoting, as in sparse LU codes; 1 is plain
+/// partial pivoting): multipliers stay within 1 / 0.5, and rows move only where the diagonal is
+/// weak. A row interchange is scalar loads and stores across every column, on the pivots' chain
+/// (each pivot waits for the one before). At HyQ's states along the
+/// bench's trot, plain partial pivoting moved the rows of 14 of the 24 pivots, 0.5 moves 6, 0.1
+/// moves 4 and 0.01 none; the largest |(I - h A_c) A - I| was 1.8e-12 for 1, 1.6e-12 for 0.5 (the
+/// right-hand side's relative residual 9e-15 and 5e-15). The test's stiff mechanical system keeps
+/// its residual at 0.5 (1.8e-13, against 1.7e-13) but not at 0.1 (1.1e-12). The implicit-Euler
+/// iteration against 1 (one binary, alternated 2 s rounds, p10 / median of the paired ratios,
+/// 2026-12-15, a slow host): one thread 0.981x / 0.978x, two threads 0.980x / 0.975x; 0.1 in the
+/// same rounds 0.973x / 0.970x and 0.982x / 0.970x, and 0.01 about 2 % below 0.1 on one thread in
+/// another run: 0.5's margin costs a percent or two.
+const PIVOT_THRESHOLD: f64 = 0.5;
+
+/// Pivots k0..k0 + B of Gauss-Jordan elimination, each the diagonal entry or, where that is below
+/// [`PIVOT_THRESHOLD`] times the largest entry of its column in rows below it up to `end`, that
+/// largest entry. First the panel, columns k0..k0 + B, is eliminated
 /// one pivot after the other, recording each pivot's multiplier column f_i and 1 / pivot. Then every
 /// other column (of m and rhs) takes the B steps in one pass: the step-i factor t_i = col[k0 + i] /
 /// pivot_i needs only the panel rows of the column, which are carried along as scalars through the
@@ -570,16 +587,21 @@ fn gauss_jordan_block<const NX: usize, const NU: usize, const B: usize, const FM
     let mut inv = [0.0f64; B];
     for i in 0..B {
         let k = k0 + i;
-        // The first row of the largest |m_rk|, r >= k, found in two vectorisable passes (a running
-        // arg-max is a serial chain). A NaN on the diagonal fails as the pivot it would stay.
+        // The diagonal, unless it is below the threshold of the largest |m_rk|, r >= k: then the
+        // first row of that, found in a second vectorisable pass (a running arg-max is a serial
+        // chain). A NaN on the diagonal fails as the pivot it would stay.
         if m[k][k].is_nan() {
             return false;
         }
         let best = largest_abs::<8>(&m[k][k..end]);
-        let p = k + m[k][k..end]
-            .iter()
-            .position(|v| v.abs() == best)
-            .unwrap_or(0);
+        let p = if m[k][k].abs() >= PIVOT_THRESHOLD * best {
+            k
+        } else {
+            k + m[k][k..end]
+                .iter()
+                .position(|v| v.abs() == best)
+                .unwrap_or(0)
+        };
         perm[k] = p;
         if p != k {
             m.iter_mut().for_each(|c| c.swap(k, p));
@@ -1595,12 +1617,15 @@ mod tests {
         }
     }
 
-    /// Gauss-Jordan one pivot at a time, the order [`gauss_jordan_block`] reproduces, the first `lead`
-    /// pivots among the first `lead` rows.
+    /// Gauss-Jordan one pivot at a time, the order [`gauss_jordan_block`] reproduces with
+    /// `threshold` = [`PIVOT_THRESHOLD`], the first `lead` pivots among the first `lead` rows: the
+    /// diagonal is the pivot unless it is below `threshold` times the column's largest entry (0: no
+    /// row ever moves; 1: plain partial pivoting).
     fn one_pivot_at_a_time<const NX: usize, const NU: usize, const FMA: bool>(
         m: &mut [[f64; NX]; NX],
         rhs: &mut [[f64; NX]; NU],
         lead: usize,
+        threshold: f64,
     ) -> bool {
         let tiny =
             NX as f64 * f64::EPSILON * m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
@@ -1612,6 +1637,9 @@ mod tests {
                 if v.abs() > best {
                     (p, best) = (i, v.abs());
                 }
+            }
+            if m[k][k].abs() >= threshold * best {
+                p = k;
             }
             perm[k] = p;
             m.iter_mut().for_each(|c| c.swap(k, p));
@@ -1674,7 +1702,10 @@ mod tests {
                     &mut a, &mut b, lead, 37, largest
                 ));
                 assert!(one_pivot_at_a_time::<37, 5, true>(
-                    &mut a_ref, &mut b_ref, lead
+                    &mut a_ref,
+                    &mut b_ref,
+                    lead,
+                    PIVOT_THRESHOLD
                 ));
             } else {
                 let largest = largest_abs::<32>(a.as_flattened());
@@ -1682,7 +1713,10 @@ mod tests {
                     &mut a, &mut b, lead, 37, largest
                 ));
                 assert!(one_pivot_at_a_time::<37, 5, false>(
-                    &mut a_ref, &mut b_ref, lead
+                    &mut a_ref,
+                    &mut b_ref,
+                    lead,
+                    PIVOT_THRESHOLD
                 ));
             }
             assert_eq!(
@@ -1694,6 +1728,46 @@ mod tests {
             let inv = SMatrix::<f64, 37, 37>::from_data(nalgebra::ArrayStorage(a));
             assert!((m * inv - SMatrix::<f64, 37, 37>::identity()).amax() < 1e-10);
         }
+    }
+
+    #[test]
+    fn a_diagonal_within_the_pivot_threshold_stays_the_pivot() {
+        // 2 x 2 blocks whose first column's diagonal entry is about two thirds of the one below it,
+        // and a small coupling: plain partial pivoting moves a row at every other pivot, the
+        // threshold none.
+        let m = SMatrix::<f64, 20, 20>::from_fn(|i, j| {
+            let w = ((i * 13 + j * 29) % 17) as f64 / 8.0 - 1.0;
+            if i == j {
+                1.0 + 0.05 * w
+            } else if i == j + 1 && j % 2 == 0 {
+                1.5 + 0.05 * w
+            } else {
+                0.01 * w
+            }
+        });
+        let rhs = SMatrix::<f64, 20, 2>::from_fn(|i, j| ((i + 3 * j) % 7) as f64 - 3.0);
+        let reference = |threshold: f64| {
+            let (mut a, mut b) = (m.data.0, rhs.data.0);
+            assert!(one_pivot_at_a_time::<20, 2, true>(
+                &mut a, &mut b, 0, threshold
+            ));
+            (bits(&a), bits(&b))
+        };
+        let (mut a, mut b) = (m.data.0, rhs.data.0);
+        let largest = largest_abs::<32>(a.as_flattened());
+        assert!(gauss_jordan_body::<20, 2, true>(
+            &mut a, &mut b, 0, 20, largest
+        ));
+        assert_eq!((bits(&a), bits(&b)), reference(0.0), "no row moved");
+        assert_ne!(
+            reference(0.0),
+            reference(1.0),
+            "partial pivoting would move rows"
+        );
+        let inv = SMatrix::<f64, 20, 20>::from_data(nalgebra::ArrayStorage(a));
+        assert!((m * inv - SMatrix::<f64, 20, 20>::identity()).amax() < 1e-12);
+        let x = SMatrix::<f64, 20, 2>::from_data(nalgebra::ArrayStorage(b));
+        assert!((m * x - rhs).amax() < 1e-12);
     }
 
     /// A mechanical model's I - dt A_c, x = (q, v) with 8 positions: q' = v + a little coupling, so the
