@@ -440,9 +440,8 @@ fn prod_u_into<const NX: usize, const NU: usize>(
 }
 
 /// Gauss-Jordan elimination with threshold partial pivoting ([`PIVOT_THRESHOLD`]): `m` := m^-1 in
-/// place and `rhs` := m^-1 rhs, false
-/// when m is numerically singular (a pivot not above NX eps max|m_ij|) or not finite; then the
-/// contents are unspecified.
+/// place and `rhs` := m^-1 rhs, false when m is numerically singular (a pivot not above NX eps
+/// max|m_ij|) or not finite; then the contents are unspecified.
 ///
 /// Why Gauss-Jordan and this loop order: with column-major storage every update is a full-length
 /// column operation, col_j -= f t_j with the multiplier column f, so each of the NX pivots costs
@@ -545,15 +544,16 @@ const GJ_BLOCK: usize = 3;
 /// largest entry in its column (threshold partial pivoting, as in sparse LU codes; 1 is plain
 /// partial pivoting): multipliers stay within 1 / 0.5, and rows move only where the diagonal is
 /// weak. A row interchange is scalar loads and stores across every column, on the pivots' chain
-/// (each pivot waits for the one before). At HyQ's states along the
-/// bench's trot, plain partial pivoting moved the rows of 14 of the 24 pivots, 0.5 moves 6, 0.1
-/// moves 4 and 0.01 none; the largest |(I - h A_c) A - I| was 1.8e-12 for 1, 1.6e-12 for 0.5 (the
-/// right-hand side's relative residual 9e-15 and 5e-15). The test's stiff mechanical system keeps
-/// its residual at 0.5 (1.8e-13, against 1.7e-13) but not at 0.1 (1.1e-12). The implicit-Euler
-/// iteration against 1 (one binary, alternated 2 s rounds, p10 / median of the paired ratios,
-/// 2026-12-15, a slow host): one thread 0.981x / 0.978x, two threads 0.980x / 0.975x; 0.1 in the
-/// same rounds 0.973x / 0.970x and 0.982x / 0.970x, and 0.01 about 2 % below 0.1 on one thread in
-/// another run: 0.5's margin costs a percent or two.
+/// (each pivot waits for the one before). At HyQ's states along the bench's trot, plain partial
+/// pivoting moved the rows of 14 of the 24 pivots, 0.5 moves 6, 0.1 moves 4 and 0.01 none; the
+/// largest |(I - h A_c) A - I| was 1.8e-12 for 1 and 1.6e-12 for 0.5 (the right-hand side's
+/// relative residual 9e-15 and 5e-15). The tests' stiff mechanical system keeps its residual at
+/// 0.5 (1.8e-13, against 1.7e-13) but not at 0.1 (1.1e-12). The implicit-Euler iteration against
+/// plain partial pivoting (alternated 2 s rounds, p10 / median of the paired ratios, 2026-12-15,
+/// a slow host): one thread 0.969x / 0.963x; two threads 0.993x / 0.998x and 1.016x / 0.991x,
+/// within the rounds' spread (the rollouts it shortens are off the sweeping thread's path). With
+/// the threshold read at run time in one binary, 0.1 was about a percent and 0.01 about three
+/// below 0.5 on one thread: what 0.5's margin costs.
 const PIVOT_THRESHOLD: f64 = 0.5;
 
 /// Pivots k0..k0 + B of Gauss-Jordan elimination, each the diagonal entry or, where that is below
